@@ -1,0 +1,132 @@
+"""The ``lipcap`` command: subcommands, each with ``--help``.
+
+Commands import their modules lazily so ``lipcap --help`` stays instant and
+never imports depthai.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Callable, Sequence
+
+from . import __version__
+from .errors import LipcapError
+
+
+def _add_extract(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "extract",
+        help="outer lip contour of every frame of a folder of images or a video",
+        description="Extract the outer lip contour of each frame and write one JSON line per "
+        'frame: {"frame", "file", "found", "contour": [[x, y], ...]} in input-frame pixels.',
+    )
+    p.add_argument("input", help="folder of images (sorted by name) or a video file")
+    p.add_argument("--calib", required=True, help="calibration JSON from 'lipcap calibrate thresholds'")
+    p.add_argument("--out", required=True, help="output JSON-lines file")
+    p.add_argument("--points", type=int, default=200, help="contour points N (even, default 200)")
+    p.set_defaults(func=_run("lipcap.host.extract_cli", "main_extract"))
+
+
+def _add_calibrate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("calibrate", help="fit thresholds (and later models) from samples",
+                       description="Offline calibration steps.")
+    csub = p.add_subparsers(dest="calib_cmd", metavar="STEP", required=True)
+    t = csub.add_parser(
+        "thresholds",
+        help="HSI thresholds, area threshold and ROI from labelled masks",
+        description="Choose HSI thresholds, an area threshold and an ROI that best reproduce "
+        "hand-made lip masks; print the IoU per frame; write a versioned calibration JSON.",
+    )
+    t.add_argument("frames", help="folder of images")
+    t.add_argument("--masks", required=True,
+                   help="folder of binary PNG masks with the frames' file stems (white = lip)")
+    t.add_argument("--out", required=True, help="calibration JSON to write")
+    t.add_argument("--margin", type=int, default=16, help="ROI margin around the masks' union, px")
+    t.add_argument("--report", help="optional PNG: frames with true and calibrated masks")
+    t.set_defaults(func=_run("lipcap.calibration.thresholds_cli", "main_thresholds"))
+
+
+def _add_synth(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "synth",
+        help="write a synthetic head-rig recording with true contours and masks",
+        description="Generate deterministic synthetic mouth frames (natural or blue lips) with "
+        "the true outer contour of each frame (truth.jsonl) and lip masks (masks/).",
+    )
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--frames", type=int, default=120, help="number of frames (default 120)")
+    p.add_argument("--lips", choices=["natural", "blue"], default="natural")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", default="320x240", help="frame size WxH (default 320x240)")
+    p.add_argument("--fps", type=float, default=15.0)
+    p.add_argument("--format", choices=["png", "jpg"], default="png", help="frame file format")
+    p.set_defaults(func=_run("lipcap.hil_sim.synth_cli", "main_synth"))
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="benchmarks that print what they measured",
+                       description="Benchmarks.")
+    bsub = p.add_subparsers(dest="bench_cmd", metavar="WHAT", required=True)
+    e = bsub.add_parser(
+        "extract",
+        help="per-frame host time of the extraction chain vs a plain NumPy reference",
+        description="Time HSI threshold → labelling → contour on synthetic 320x240 ROI frames, "
+        "on one core, beside a straightforward NumPy reference run in the same process.",
+    )
+    e.add_argument("--frames", type=int, default=200, help="distinct frames (default 200)")
+    e.add_argument("--repeat", type=int, default=3, help="passes over the frames (default 3)")
+    e.add_argument("--json", help="also write the figures as JSON here")
+    e.set_defaults(func=_run("lipcap.host.bench", "main_bench_extract"))
+
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="the embedded default: run on the bundled recording (no OAK needed)",
+        description="Run lipcap on the bundled synthetic recording with no OAK attached. "
+        "At this stage of the project it runs the host extraction chain only (no serial link "
+        "or puppet yet): it calibrates thresholds from the recording's first masks, extracts "
+        "every frame, measures the error against the true contours, and writes overlay images, "
+        "the JSON lines and a summary into DIR.",
+    )
+    p.add_argument("--out", default="lipcap-demo", help="output folder (default ./lipcap-demo)")
+    p.add_argument("--recording", help="a recording folder instead of the bundled one")
+    p.set_defaults(func=_run("lipcap.demo", "main_demo"))
+
+
+def _run(module: str, func: str) -> Callable[[argparse.Namespace], int]:
+    def call(args: argparse.Namespace) -> int:
+        import importlib
+
+        return int(getattr(importlib.import_module(module), func)(args) or 0)
+
+    return call
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="lipcap",
+        description="Head-mounted mouth camera → lip contour → puppet. "
+        "Run 'lipcap COMMAND --help' for each command.",
+    )
+    parser.add_argument("--version", action="version", version=f"lipcap {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for add in (_add_demo, _add_extract, _add_calibrate, _add_synth, _add_bench):
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except LipcapError as exc:
+        print(f"lipcap: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("lipcap: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

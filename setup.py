@@ -1,0 +1,37 @@
+"""Install lipcap as one namespace over the design card's top-level folders.
+
+``package_dir`` maps ``lipcap.host`` → ``host/`` and so on, so no generic
+``host`` or ``calibration`` package lands in site-packages.
+"""
+from setuptools import setup
+
+SUBPACKAGES = ["host", "calibration", "hil_sim", "firmware_pipeline"]
+
+setup(
+    name="lipcap",
+    version="0.1.0",
+    description="Head-mounted mouth camera to live puppet: lip contour extraction, "
+    "PCA shape model and cross-subject animation (OAK / DepthAI)",
+    python_requires=">=3.10",
+    packages=["lipcap"] + [f"lipcap.{p}" for p in SUBPACKAGES],
+    package_dir={"lipcap": "lipcap", **{f"lipcap.{p}": p for p in SUBPACKAGES}},
+    package_data={"lipcap.hil_sim": ["recordings/*/*", "recordings/*/frames/*"]},
+    install_requires=[
+        "numpy>=2.0,<3",
+        "opencv-contrib-python-headless==5.1.0.95",
+        "depthai==3.12.0",
+        "pyserial==3.5",
+        "moderngl==5.13.0",
+        "tqdm>=4.60",
+        "matplotlib>=3.8",
+    ],
+    extras_require={
+        "dev": [
+            "pytest>=8",
+            "hypothesis>=6.100",
+            "scipy>=1.11",
+            "scikit-learn>=1.4",
+        ],
+    },
+    entry_points={"console_scripts": ["lipcap=lipcap.cli:main"]},
+)
