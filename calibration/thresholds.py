@@ -1,0 +1,284 @@
+"""Choose HSI thresholds, the area threshold and the ROI from labelled masks.
+
+The paper tunes its thresholds by hand on sample images; this does it from
+binary lip masks:
+
+1. **ROI**: the union of all masks' bounding boxes plus a margin, clipped to
+   the frame (widths and heights rounded to even, which the OAK's NV12 path
+   prefers).
+2. **HSI box**: every ROI pixel of every frame is converted to HSI
+   (:func:`lipcap.host.hsi.bgr_to_hsi`) and binned (hue 2°, saturation 1/64,
+   intensity 2 levels) separately for lip and non-lip pixels. With summed-area
+   tables over the bins (the hue axis repeated once so ranges may wrap
+   through 360°), the pooled IoU of any box is a handful of lookups, so a
+   coordinate ascent over the six box edges evaluates every position of one
+   edge at once. Several starts (percentile boxes of the lip pixels) are
+   tried; the best box wins. The pixels are binned under a few brightness
+   gains (``AUGMENT_GAINS``) as well as as-is: the IoU optimum on a dozen
+   frames otherwise leans on intensity, which the next lighting change breaks.
+3. **Area threshold**: with that box, each frame is labelled; ``min_area`` is
+   put in the middle (geometric) of the range of values that give the best
+   mean per-frame IoU, so specks are dropped with the widest safety margin.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from lipcap.errors import DatasetError
+from lipcap.host.calib import LipCalibration, Roi
+from lipcap.host.hsi import bgr_to_hsi
+from lipcap.host.regions import keep_lip_regions
+from lipcap.host.threshold import HSIThresholds, lip_mask
+
+HUE_BINS = 180  # 2° each
+SAT_BINS = 64
+INT_BINS = 128  # 2 intensity levels each
+# The samples are also binned under these brightness gains, so the box must
+# hold under lighting a little brighter or darker than the samples showed.
+AUGMENT_GAINS = (0.85, 1.0, 1.15)
+
+
+@dataclass(frozen=True)
+class LabelledFrame:
+    """A sample frame and its lip mask. ``image`` (H, W, 3) uint8 BGR, ``mask`` (H, W) bool."""
+
+    name: str
+    image: np.ndarray
+    mask: np.ndarray
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    calibration: LipCalibration
+    per_frame_iou: tuple[float, ...]
+    pooled_pixel_iou: float
+
+
+def choose_roi(masks: Sequence[np.ndarray], margin: int) -> Roi:
+    """Union of the masks' bounding boxes grown by ``margin``, clipped, even-sized."""
+    h, w = masks[0].shape
+    ys, xs = [], []
+    for m in masks:
+        yy, xx = np.nonzero(m)
+        ys += [yy.min(), yy.max()]
+        xs += [xx.min(), xx.max()]
+    x0, x1 = max(min(xs) - margin, 0), min(max(xs) + margin, w - 1)
+    y0, y1 = max(min(ys) - margin, 0), min(max(ys) + margin, h - 1)
+    rw, rh = x1 - x0 + 1, y1 - y0 + 1
+    # Even sizes: shrink by one pixel only if growing would leave the frame.
+    if rw % 2:
+        rw = rw + 1 if x0 + rw < w else rw - 1
+    if rh % 2:
+        rh = rh + 1 if y0 + rh < h else rh - 1
+    return Roi(int(x0), int(y0), int(rw), int(rh))
+
+
+def _add_pixels(img: np.ndarray, m: np.ndarray, lip: np.ndarray, other: np.ndarray) -> None:
+    hsi = bgr_to_hsi(img).reshape(-1, 3)
+    hb = np.minimum((hsi[:, 0] / (360.0 / HUE_BINS)).astype(int), HUE_BINS - 1)
+    sb = np.minimum((hsi[:, 1] * SAT_BINS).astype(int), SAT_BINS - 1)
+    ib = np.minimum((hsi[:, 2] / (256.0 / INT_BINS)).astype(int), INT_BINS - 1)
+    flat = (hb * SAT_BINS + sb) * INT_BINS + ib
+    lip += np.bincount(flat[m], minlength=lip.size).reshape(lip.shape)
+    other += np.bincount(flat[~m], minlength=lip.size).reshape(lip.shape)
+
+
+def _histograms(frames: Sequence[LabelledFrame], roi: Roi) -> tuple[np.ndarray, np.ndarray]:
+    lip = np.zeros((HUE_BINS, SAT_BINS, INT_BINS), dtype=np.float64)
+    other = np.zeros_like(lip)
+    for f in frames:
+        img = f.image[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w]
+        m = f.mask[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w].ravel()
+        for gain in AUGMENT_GAINS:
+            lit = img if gain == 1.0 else np.clip(img * gain + 0.5, 0, 255).astype(np.uint8)
+            _add_pixels(lit, m, lip, other)
+    return lip, other
+
+
+def _summed_area(hist: np.ndarray) -> np.ndarray:
+    """Zero-padded 3-D cumulative sum; the hue axis is repeated to allow wrapping ranges."""
+    doubled = np.concatenate([hist, hist], axis=0)
+    c = doubled.cumsum(0).cumsum(1).cumsum(2)
+    return np.pad(c, ((1, 0), (1, 0), (1, 0)))
+
+
+def _box(c: np.ndarray, h0, h1, s0, s1, i0, i1) -> np.ndarray:
+    return (
+        c[h1, s1, i1] - c[h0, s1, i1] - c[h1, s0, i1] - c[h1, s1, i0]
+        + c[h0, s0, i1] + c[h0, s1, i0] + c[h1, s0, i0] - c[h0, s0, i0]
+    )
+
+
+def _ascend(c_lip, c_other, total_lip, start):
+    """Coordinate ascent of pooled IoU over (h0, hue width, s0, s1, i0, i1) in bins."""
+    p = list(start)
+    limits = [(0, HUE_BINS - 1), (1, HUE_BINS), (0, SAT_BINS - 1), (1, SAT_BINS),
+              (0, INT_BINS - 1), (1, INT_BINS)]
+
+    def iou(h0, hw, s0, s1, i0, i1):
+        h1 = h0 + hw
+        tp = _box(c_lip, h0, h1, s0, s1, i0, i1)
+        fp = _box(c_other, h0, h1, s0, s1, i0, i1)
+        return tp / (total_lip + fp)
+
+    best = float(iou(*p))
+    for _ in range(30):
+        improved = False
+        for k, (lo, hi) in enumerate(limits):
+            cand = np.arange(lo, hi + 1)
+            args = [np.full(cand.shape, v) for v in p]
+            args[k] = cand
+            h0, hw, s0, s1, i0, i1 = args
+            valid = (s0 < s1) & (i0 < i1)
+            vals = np.where(valid, iou(h0, hw, np.minimum(s0, s1), np.maximum(s0, s1),
+                                       np.minimum(i0, i1), np.maximum(i0, i1)), -1.0)
+            j = int(np.argmax(vals))
+            if vals[j] > best + 1e-12:
+                best = float(vals[j])
+                p[k] = int(cand[j])
+                improved = True
+        if not improved:
+            break
+    return best, p
+
+
+def _start_boxes(lip_hist: np.ndarray) -> list[list[int]]:
+    """Percentile boxes of the lip pixels' H, S, I distributions, as bin indices."""
+    hue = lip_hist.sum(axis=(1, 2))
+    sat = lip_hist.sum(axis=(0, 2))
+    inten = lip_hist.sum(axis=(0, 1))
+    # Circular hue: start the cumulative count at the emptiest bin.
+    gap = int(np.argmin(np.convolve(np.concatenate([hue, hue[:8]]), np.ones(9), "valid")[:HUE_BINS]))
+    order = (np.arange(HUE_BINS) + gap + 4) % HUE_BINS
+    boxes = []
+    for q in (0.01, 0.05, 0.15):
+        def pct(hist, lo_q, hi_q):
+            cdf = np.cumsum(hist) / max(hist.sum(), 1)
+            return int(np.searchsorted(cdf, lo_q)), int(np.searchsorted(cdf, hi_q)) + 1
+
+        a, b = pct(hue[order], q, 1 - q)
+        h0 = int(order[min(a, HUE_BINS - 1)])
+        hw = int(max(b - a, 1))
+        s0, s1 = pct(sat, q, 1 - q)
+        i0, i1 = pct(inten, q, 1 - q)
+        boxes.append([h0, min(hw, HUE_BINS), s0, min(max(s1, s0 + 1), SAT_BINS),
+                      i0, min(max(i1, i0 + 1), INT_BINS)])
+    return boxes
+
+
+def _box_to_thresholds(p: Sequence[int]) -> HSIThresholds:
+    h0, hw, s0, s1, i0, i1 = p
+    step_h, step_i = 360.0 / HUE_BINS, 256.0 / INT_BINS
+    if hw >= HUE_BINS:
+        hue_min, hue_max = 0.0, 360.0
+    else:
+        hue_min = (h0 * step_h) % 360.0
+        # Inclusive upper edge just below the next bin.
+        hue_max = ((h0 + hw) * step_h - 1e-6) % 360.0
+    # Intensities are multiples of 1/3: put the upper edge between two of them.
+    return HSIThresholds(
+        hue_min=hue_min,
+        hue_max=hue_max,
+        sat_min=s0 / SAT_BINS,
+        sat_max=min(s1 / SAT_BINS, 1.0) if s1 < SAT_BINS else 1.0,
+        int_min=i0 * step_i,
+        int_max=min(i1 * step_i - 1.0 / 6.0, 255.0) if i1 < INT_BINS else 255.0,
+    )
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two boolean masks (1.0 when both are empty)."""
+    union = np.count_nonzero(a | b)
+    return 1.0 if union == 0 else np.count_nonzero(a & b) / union
+
+
+def _choose_min_area(frames, roi, thr) -> tuple[int, list[float]]:
+    crops = [(f.image[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w],
+              f.mask[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w]) for f in frames]
+    per_frame = []
+    for img, m in crops:
+        cand = lip_mask(img, thr).view(np.uint8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
+        per_frame.append((labels, stats[1:, cv2.CC_STAT_AREA], m))
+    all_areas = np.unique(np.concatenate([a for _, a, _ in per_frame] + [np.array([1])]))
+    candidates = np.unique(np.concatenate([[1], all_areas + 1]))
+    candidates = candidates[candidates <= max(int(all_areas.max()), 1)]
+    scores = []
+    for ma in candidates:
+        vals = []
+        for labels, areas, m in per_frame:
+            keep = np.concatenate([[False], areas >= ma])
+            vals.append(iou(keep[labels], m))
+        scores.append(float(np.mean(vals)))
+    scores = np.asarray(scores)
+    good = np.flatnonzero(scores >= scores.max() - 1e-3)
+    # The plateau of best values is [candidates[good[0]], next candidate after good[-1]).
+    lo = int(candidates[good[0]])
+    hi_idx = good[-1] + 1
+    hi = int(candidates[hi_idx]) - 1 if hi_idx < candidates.size else int(all_areas.max())
+    min_area = max(1, int(round(math.sqrt(max(lo, 1) * max(hi, lo)))))
+    final = []
+    for labels, areas, m in per_frame:
+        keep = np.concatenate([[False], areas >= min_area])
+        final.append(iou(keep[labels], m))
+    return min_area, final
+
+
+def calibrate_thresholds(
+    frames: Sequence[LabelledFrame], margin: int = 16, source: str = ""
+) -> CalibrationResult:
+    """Fit a :class:`~lipcap.host.calib.LipCalibration` to labelled frames.
+
+    Parameters
+    ----------
+    frames : sequence of LabelledFrame
+        All of one size; every mask must hold lip pixels.
+    margin : int
+        ROI margin around the masks' union, pixels.
+    source : str
+        Recorded in the calibration (where the samples came from).
+
+    Raises
+    ------
+    DatasetError
+        On no frames, mixed sizes, a mask that does not match its image, or an
+        empty mask (each names the frame).
+    """
+    if not frames:
+        raise DatasetError("no labelled frames to calibrate on")
+    h, w = frames[0].image.shape[:2]
+    for f in frames:
+        if f.image.shape[:2] != (h, w):
+            raise DatasetError(f"{f.name}: image is {f.image.shape[1]}x{f.image.shape[0]}, "
+                               f"the first frame is {w}x{h}; all frames must have one size")
+        if f.mask.shape != (h, w):
+            raise DatasetError(f"{f.name}: mask is {f.mask.shape[1]}x{f.mask.shape[0]}, "
+                               f"its image is {w}x{h}")
+        if not f.mask.any():
+            raise DatasetError(f"{f.name}: mask has no lip pixels (white = lip)")
+    roi = choose_roi([f.mask for f in frames], margin)
+    lip_h, other_h = _histograms(frames, roi)
+    c_lip, c_other = _summed_area(lip_h), _summed_area(other_h)
+    total = float(lip_h.sum())
+    best_iou, best_box = -1.0, None
+    for start in _start_boxes(lip_h):
+        val, box = _ascend(c_lip, c_other, total, start)
+        if val > best_iou:
+            best_iou, best_box = val, box
+    thr = _box_to_thresholds(best_box)
+    min_area, per_frame = _choose_min_area(frames, roi, thr)
+    calib = LipCalibration(
+        thresholds=thr,
+        min_area=min_area,
+        roi=roi,
+        frame_size=(w, h),
+        mean_iou=float(np.mean(per_frame)),
+        n_frames=len(frames),
+        source=source,
+    )
+    return CalibrationResult(calib, tuple(per_frame), float(best_iou))

@@ -1,0 +1,127 @@
+"""The threshold calibration file: what ``lipcap calibrate thresholds`` writes.
+
+A JSON object::
+
+    {"format": "lipcap.threshold-calibration", "version": 1,
+     "thresholds": {"hue_min": …, "hue_max": …, "sat_min": …, "sat_max": …,
+                    "int_min": …, "int_max": …},
+     "min_area": 150, "max_area": null,
+     "roi": {"x": …, "y": …, "w": …, "h": …},   # input-frame pixels
+     "frame_size": [W, H],
+     "mean_iou": 0.91, "n_frames": 15, "source": "…", "lipcap_version": "0.1.0"}
+
+Unknown keys are refused (a typo must not be silently ignored); another
+``format`` or ``version`` is a :class:`~lipcap.errors.FileFormatError`.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+from lipcap import __version__
+from lipcap.errors import ConfigError, FileFormatError
+from lipcap.typedconfig import from_dict, to_dict
+
+from .threshold import HSIThresholds
+
+FORMAT = "lipcap.threshold-calibration"
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class Roi:
+    """Region of interest ``(x, y, w, h)`` in input-frame pixels."""
+
+    x: int
+    y: int
+    w: int
+    h: int
+
+    def __post_init__(self) -> None:
+        if self.x < 0 or self.y < 0 or self.w <= 0 or self.h <= 0:
+            raise ValueError(f"ROI must have x, y >= 0 and w, h > 0, got {self}")
+
+    def fits(self, width: int, height: int) -> bool:
+        return self.x + self.w <= width and self.y + self.h <= height
+
+
+@dataclass(frozen=True)
+class LipCalibration:
+    """Everything the extraction chain needs, tuned on labelled sample frames.
+
+    Attributes
+    ----------
+    thresholds : HSIThresholds
+    min_area, max_area : int, int or None
+        Area range (pixels) of the lip regions kept (see :mod:`lipcap.host.regions`).
+    roi : Roi
+        Where the mouth is in the input frame; extraction looks only there.
+    frame_size : (W, H)
+        Size of the frames the calibration was made on.
+    """
+
+    thresholds: HSIThresholds
+    min_area: int
+    roi: Roi
+    frame_size: tuple[int, int]
+    max_area: Optional[int] = None
+    mean_iou: Optional[float] = None
+    n_frames: int = 0
+    source: str = ""
+    lipcap_version: str = __version__
+    format: str = FORMAT
+    version: int = VERSION
+
+    def __post_init__(self) -> None:
+        if self.min_area < 1:
+            raise ValueError(f"min_area must be >= 1, got {self.min_area}")
+        w, h = self.frame_size
+        if w <= 0 or h <= 0:
+            raise ValueError(f"frame_size must be positive, got {self.frame_size}")
+        if not self.roi.fits(w, h):
+            raise ValueError(f"ROI {self.roi} does not fit in the {w}x{h} frame")
+        if self.mean_iou is not None and not math.isfinite(self.mean_iou):
+            raise ValueError("mean_iou must be finite")
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the calibration as JSON (atomically: a crash leaves the old file)."""
+        data = to_dict(self)
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "LipCalibration":
+        """Read a calibration file, checking its format and version first.
+
+        Raises
+        ------
+        FileFormatError
+            If the file is missing, not JSON, of another format or version,
+            or its contents are invalid.
+        """
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise FileFormatError(f"{path}: calibration file not found") from None
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise FileFormatError(f"{path}: not a JSON calibration file ({exc})") from None
+        if not isinstance(data, dict) or data.get("format") != FORMAT:
+            got = data.get("format") if isinstance(data, dict) else type(data).__name__
+            raise FileFormatError(f"{path}: not a lipcap threshold calibration (format {got!r}, "
+                                  f"expected {FORMAT!r})")
+        if data.get("version") != VERSION:
+            raise FileFormatError(
+                f"{path}: calibration version {data.get('version')!r} is not supported by "
+                f"lipcap {__version__} (reads version {VERSION}); re-run 'lipcap calibrate thresholds'"
+            )
+        try:
+            return from_dict(cls, data, where=str(path))
+        except ConfigError as exc:
+            raise FileFormatError(str(exc)) from None

@@ -1,0 +1,107 @@
+"""The host extraction chain: ROI crop → HSI threshold → regions → outer contour.
+
+:func:`extract_contour` runs the whole chain on one frame and returns the
+contour in **input-frame** pixel coordinates (the ROI offset is added back).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lipcap.errors import InputArrayError
+
+from .calib import LipCalibration, Roi
+from .contour import outer_contour
+from .regions import keep_lip_regions
+from .threshold import lip_mask
+from .validate import check_bgr_image
+
+
+@dataclass(frozen=True)
+class Extraction:
+    """Result of one frame.
+
+    Attributes
+    ----------
+    found : bool
+        False when no region passed the area threshold (no lips in view).
+    contour : ndarray, shape (N, 2), float64, or None
+        Outer contour in input-frame ``(x, y)`` pixels (see
+        :func:`lipcap.host.contour.outer_contour` for the point order).
+    mask : ndarray, shape (h, w), bool
+        Kept lip regions inside the ROI.
+    roi : Roi
+    """
+
+    found: bool
+    contour: np.ndarray | None
+    mask: np.ndarray
+    roi: Roi
+
+
+def crop_roi(image: np.ndarray, roi: Roi) -> np.ndarray:
+    """The ROI of a frame, as a view.
+
+    Raises
+    ------
+    InputArrayError
+        If the ROI does not fit inside the frame.
+    """
+    check_bgr_image(image)
+    h, w = image.shape[:2]
+    if not roi.fits(w, h):
+        raise InputArrayError(
+            f"ROI {roi.x},{roi.y} {roi.w}x{roi.h} does not fit in the {w}x{h} frame: "
+            "was the calibration made for another camera size?"
+        )
+    return image[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w]
+
+
+def extract_contour(
+    image: np.ndarray,
+    calib: LipCalibration,
+    n_points: int = 200,
+    subpixel: bool = True,
+    roi_applied: bool = False,
+) -> Extraction:
+    """Outer lip contour of one frame.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, 3), uint8
+        BGR frame: the whole camera frame, or already the ROI when
+        ``roi_applied`` (the OAK crops on the device).
+    calib : LipCalibration
+    n_points : int
+        Contour points N (even).
+    subpixel : bool
+        Sub-pixel edge refinement.
+    roi_applied : bool
+        ``image`` is the ROI crop already; coordinates are still returned in
+        the full frame.
+
+    Returns
+    -------
+    Extraction
+    """
+    roi = calib.roi
+    if roi_applied:
+        check_bgr_image(image)
+        if image.shape[:2] != (roi.h, roi.w):
+            raise InputArrayError(
+                f"cropped frame is {image.shape[1]}x{image.shape[0]}, the calibration's ROI is "
+                f"{roi.w}x{roi.h}"
+            )
+        crop = image
+    else:
+        crop = crop_roi(image, roi)
+    candidates = lip_mask(crop, calib.thresholds)
+    regions = keep_lip_regions(candidates, calib.min_area, calib.max_area)
+    if not regions.found:
+        return Extraction(False, None, regions.mask, roi)
+    contour = outer_contour(crop, regions.mask, n_points, subpixel=subpixel, bbox=regions.bbox)
+    if contour is None:
+        return Extraction(False, None, regions.mask, roi)
+    contour = contour + np.array([roi.x, roi.y], dtype=np.float64)
+    return Extraction(True, contour, regions.mask, roi)
