@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from lipcap.errors import InputArrayError
@@ -38,9 +39,7 @@ from .validate import check_bgr_image, check_mask
 _OUT_OFFSET = (3, 4)
 _IN_OFFSET = (2, 3)
 _MAX_HALF_WINDOW = 6
-# Unit vector of BT.601 luma weights in B, G, R order.
-_LUMA = np.array([0.114, 0.587, 0.299]) / np.linalg.norm([0.114, 0.587, 0.299])
-_MIN_LUMA_CONTRAST = 8.0  # along the unit direction, 0-255 units
+_MIN_CONTRAST = 6.0  # lip-skin difference (0-255 units) below which edges stay at pixel precision
 
 
 @dataclass(frozen=True)
@@ -92,103 +91,129 @@ def scan_columns(mask: np.ndarray, bbox: tuple[int, int, int, int] | None = None
 
 
 def _smooth(values: np.ndarray, width: int) -> np.ndarray:
-    """Running mean along the columns (edges repeat), width odd."""
-    if values.size == 0:
+    """Running mean along a 1-D array (ends repeated), ``width`` odd."""
+    if values.size < 2:
         return values
-    k = min(width, values.size if values.size % 2 else values.size - 1)
-    if k <= 1:
-        return values
-    pad = k // 2
-    v = np.pad(values, pad, mode="edge")
-    c = np.cumsum(np.concatenate([[0.0], v]))
-    return (c[k:] - c[:-k]) / k
+    row = values.astype(np.float64).reshape(1, -1)
+    return cv2.blur(row, (width, 1), borderType=cv2.BORDER_REPLICATE).ravel()
 
 
-def _coverage(v: np.ndarray, out_level: np.ndarray, in_level: np.ndarray) -> np.ndarray:
-    span = in_level - out_level
-    span = np.where(np.abs(span) < 1e-6, 1e-6, span)
-    return np.clip((v - out_level) / span, 0.0, 1.0)
+def _abs_slope(edge: np.ndarray) -> np.ndarray:
+    """|d edge / d position|, central differences inside, one-sided at the ends."""
+    s = np.zeros(edge.size)
+    if edge.size > 1:
+        e = edge.astype(np.float64)
+        s[1:-1] = np.abs(e[2:] - e[:-2]) * 0.5
+        s[0] = abs(e[1] - e[0])
+        s[-1] = abs(e[-1] - e[-2])
+    return s
 
 
-def _refine(
+def _refine_lines(
     proj: np.ndarray,
-    lines: np.ndarray,
-    edge: np.ndarray,
-    other: np.ndarray,
-    direction: int,
+    start_row: np.ndarray,
+    start_col: np.ndarray,
+    inward: np.ndarray,
+    vertical: np.ndarray,
+    half: np.ndarray,
+    slope: np.ndarray,
+    smooth_groups: tuple[slice, ...],
 ) -> np.ndarray:
-    """Sub-pixel edge positions along lines of a projected image.
+    """Sub-pixel edge offsets along many pixel lines of a projected image at once.
 
-    ``proj[line, pos]`` is the lipness of the pixel at position ``pos`` of
-    ``line``; ``edge`` the first lip position coming from outside, moving in
-    ``direction`` (+1: positions increase into the lip); ``other`` the far
-    side of the lip on the same line (limits the inside samples).
+    Line ``j`` starts at its first lip pixel ``(start_row[j], start_col[j])``
+    and moves into the lip by ``inward[j]`` (+1 or -1) rows when
+    ``vertical[j]``, else columns. ``half`` limits how far inside the lip
+    level is sampled; ``slope`` widens the window; levels are smoothed within
+    each ``smooth_groups`` slice (neighbouring columns).
+
+    Returns
+    -------
+    ndarray, shape (L,)
+        Edge position along each line, in pixels inward from the start pixel's
+        centre (negative: the edge lies outside the start pixel's centre).
     """
-    n_pos = proj.shape[1]
-    inward = direction
-
-    def at(offsets: np.ndarray) -> np.ndarray:
-        pos = np.clip(edge[:, None] + inward * offsets[None, :], 0, n_pos - 1)
-        return proj[lines[:, None], pos]
-
-    # Local levels: skin just outside, lip just inside (not past the lip's middle).
-    out_level = at(-np.asarray(_OUT_OFFSET)).mean(axis=1)
-    half = np.maximum(np.abs(other - edge) // 2, 0)
-    in_off = np.minimum(np.asarray(_IN_OFFSET)[None, :], half[:, None])
-    pos_in = np.clip(edge[:, None] + inward * in_off, 0, n_pos - 1)
-    in_level = proj[lines[:, None], pos_in].mean(axis=1)
-    out_level = _smooth(out_level, 7)
-    in_level = _smooth(in_level, 7)
-
-    # Steep edges (near the corners) spread the transition over more pixels.
-    slope = np.abs(np.gradient(edge.astype(np.float64))) if edge.size > 1 else np.zeros(edge.size)
-    w_out = np.minimum(2 + np.ceil(slope / 2.0).astype(int), _MAX_HALF_WINDOW)
-    w_in = np.minimum(np.minimum(1 + np.ceil(slope / 2.0).astype(int), _MAX_HALF_WINDOW), half)
+    pad = _MAX_HALF_WINDOW + max(_OUT_OFFSET) + 1
+    padded = cv2.copyMakeBorder(proj, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+    width = padded.shape[1]
+    flat = padded.ravel()
+    stride = inward * np.where(vertical, width, 1)
     k = np.arange(-_MAX_HALF_WINDOW, _MAX_HALF_WINDOW + 1)
-    vals = at(k)
-    cov = _coverage(vals, out_level[:, None], in_level[:, None])
+    start = (start_row + pad) * width + (start_col + pad)
+    prof = flat[start[:, None] + stride[:, None] * k[None, :]].astype(np.float32)  # (L, 2K+1)
+    c = _MAX_HALF_WINDOW
+    out_level = 0.5 * (prof[:, c - _OUT_OFFSET[0]] + prof[:, c - _OUT_OFFSET[1]])
+    rows = np.arange(prof.shape[0])
+    in_level = 0.5 * (prof[rows, c + np.minimum(_IN_OFFSET[0], half)]
+                      + prof[rows, c + np.minimum(_IN_OFFSET[1], half)])
+    for g in smooth_groups:
+        out_level[g] = _smooth(out_level[g], 7)
+        in_level[g] = _smooth(in_level[g], 7)
+    span = in_level - out_level
+    span[np.abs(span) < 1e-6] = 1e-6
+    cov = (prof - out_level[:, None]) / span[:, None]
+    np.clip(cov, 0.0, 1.0, out=cov)
+    widen = np.ceil(slope * 0.5).astype(np.int64)
+    w_out = np.minimum(2 + widen, _MAX_HALF_WINDOW)
+    w_in = np.minimum(np.minimum(1 + widen, _MAX_HALF_WINDOW), half)
     in_window = (k[None, :] >= -w_out[:, None]) & (k[None, :] <= w_in[:, None])
     total = (cov * in_window).sum(axis=1)
-    # Edge position measured inward from the outer end of the window.
-    return edge + inward * (w_in + 0.5 - total)
+    # Coverages over the window [-w_out, w_in] sum to (w_in + 0.5) - edge.
+    return w_in + 0.5 - total
 
 
-def _lip_direction(image: np.ndarray, cols: ColumnEdges) -> np.ndarray | None:
-    """Unit BGR direction along which lip and skin differ, from pixels near the edges.
+def _edge_samples(plane: np.ndarray, cols: ColumnEdges, oy: int, ox: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels of ``plane`` (a crop at offset ``(ox, oy)``) just inside the lip and
+    just outside it, above and below every column: ``(lip, skin)``, each (2C, ...)."""
+    h = plane.shape[0]
+    c = cols.x.size
+    top, bottom = cols.top - oy, cols.bottom - oy
+    mid = (top + bottom) // 2
+    rows = np.concatenate([
+        np.minimum(top + _IN_OFFSET[0], mid),  # lip, below the upper edge
+        np.maximum(bottom - _IN_OFFSET[0], mid),  # lip, above the lower edge
+        np.maximum(top - _OUT_OFFSET[1], 0),  # skin above
+        np.minimum(bottom + _OUT_OFFSET[1], h - 1),  # skin below
+    ])
+    samples = plane[rows, np.tile(cols.x - ox, 4)].astype(np.float64)
+    return samples[: 2 * c], samples[2 * c :]
 
-    The luma direction is preferred whenever lip and skin differ enough in
-    brightness: the OAK delivers NV12, whose chroma has half the resolution
-    (4:2:0), so colour edges are blurred and shifted by up to half a pixel
-    while luma edges are not. Only for lips about as bright as the skin is
-    the full colour difference used.
+
+def _projection(crop: np.ndarray, cols: ColumnEdges, oy: int, ox: int) -> np.ndarray | None:
+    """The crop projected on the direction along which lip and skin differ.
+
+    Luma (BT.601, what ``cv2.COLOR_BGR2GRAY`` computes) is preferred whenever
+    lip and skin differ enough in brightness: the OAK delivers NV12, whose
+    chroma has half the resolution (4:2:0), so colour edges are blurred and
+    shifted by up to half a pixel while luma edges are not. Only for lips
+    about as bright as the skin is the full colour difference used. None when
+    neither has usable contrast (the contour then stays at pixel precision).
     """
-    h = image.shape[0]
-    x = cols.x
-    mid = (cols.top + cols.bottom) // 2
-    inside_t = np.minimum(cols.top + _IN_OFFSET[0], mid)
-    inside_b = np.maximum(cols.bottom - _IN_OFFSET[0], mid)
-    out_t = np.clip(cols.top - _OUT_OFFSET[1], 0, h - 1)
-    out_b = np.clip(cols.bottom + _OUT_OFFSET[1], 0, h - 1)
-    lip = np.concatenate([image[inside_t, x], image[inside_b, x]]).astype(np.float64)
-    skin = np.concatenate([image[out_t, x], image[out_b, x]]).astype(np.float64)
-    d = np.median(lip, axis=0) - np.median(skin, axis=0)
-    luma_contrast = float(d @ _LUMA)
-    if abs(luma_contrast) >= _MIN_LUMA_CONTRAST:
-        return _LUMA * np.sign(luma_contrast)
+    gray = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
+    lip, skin = _edge_samples(gray, cols, oy, ox)
+    if abs(lip.mean() - skin.mean()) >= _MIN_CONTRAST:
+        return gray
+    lip, skin = _edge_samples(crop, cols, oy, ox)
+    d = lip.mean(axis=0) - skin.mean(axis=0)
     norm = float(np.linalg.norm(d))
-    if norm < _MIN_LUMA_CONTRAST:  # no usable contrast: stay at pixel precision
+    if norm < _MIN_CONTRAST:
         return None
-    return d / norm
+    return cv2.transform(crop.astype(np.float32), (d / norm).astype(np.float32).reshape(1, 3))
 
 
-def _resample_open(points: np.ndarray, n: int) -> np.ndarray:
-    """``n`` points evenly spaced by arc length along an open polyline, last vertex excluded."""
-    seg = np.hypot(*np.diff(points, axis=0).T)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    if s[-1] <= 0:
-        return np.repeat(points[:1], n, axis=0)
-    t = np.linspace(0.0, s[-1], n, endpoint=False)
-    return np.stack([np.interp(t, s, points[:, 0]), np.interp(t, s, points[:, 1])], axis=1)
+def _resample_loop(xs: np.ndarray, ys: np.ndarray, corner: int, half: int) -> np.ndarray:
+    """Resample a closed loop given as vertices ``0 … M-1`` (vertex ``M-1`` repeats
+    vertex 0) so that each of its two halves, split at vertex ``corner``, gets
+    ``half`` points evenly spaced by arc length, starting at vertex 0 and at
+    vertex ``corner``."""
+    seg = np.hypot(np.diff(xs), np.diff(ys))
+    s = np.empty(xs.size)
+    s[0] = 0.0
+    np.cumsum(seg, out=s[1:])
+    split, total = s[corner], s[-1]
+    frac = np.arange(half) / half
+    t = np.concatenate([frac * split, split + frac * (total - split)])
+    return np.stack([np.interp(t, s, xs), np.interp(t, s, ys)], axis=1)
 
 
 def outer_contour(
@@ -243,28 +268,37 @@ def outer_contour(
     left = np.array([x[first], 0.5 * (top[first] + bottom[first])])
     right = np.array([x[last], 0.5 * (top[last] + bottom[last])])
 
-    direction = _lip_direction(image, cols) if subpixel else None
-    if direction is not None:
-        # Project only the mouth's neighbourhood onto the lip colour direction.
+    proj = None
+    if subpixel:
+        # Work on the mouth's neighbourhood only.
         m = _MAX_HALF_WINDOW + max(_OUT_OFFSET)
         h, w = image.shape[:2]
         ox, oy = max(int(cols.x[first]) - m, 0), max(int(cols.top.min()) - m, 0)
         ex, ey = min(int(cols.x[last]) + m + 1, w), min(int(cols.bottom.max()) + m + 1, h)
-        proj = image[oy:ey, ox:ex].astype(np.float32) @ direction.astype(np.float32)
-        proj_cols = np.ascontiguousarray(proj.T)  # [column, row]
-        cx = cols.x - ox
-        top = _refine(proj_cols, cx, cols.top - oy, cols.bottom - oy, +1) + oy
-        bottom = _refine(proj_cols, cx, cols.bottom - oy, cols.top - oy, -1) + oy
-        # Corners: refine along the middle row of the end columns.
-        rows = np.array([int(round(left[1])), int(round(right[1]))]) - oy
-        ends = np.array([cx[first], cx[last]])
-        far = np.array([cx[min(first + 8, last)], cx[max(last - 8, first)]])
-        lx = _refine(proj, rows[:1], ends[:1], far[:1], +1)[0] + ox
-        rx = _refine(proj, rows[1:], ends[1:], far[1:], -1)[0] + ox
-        left = np.array([lx, left[1]])
-        right = np.array([rx, right[1]])
+        proj = _projection(np.ascontiguousarray(image[oy:ey, ox:ex]), cols, oy, ox)
+    if proj is not None:
+        c = cols.x.size
+        row_l, row_r = int(round(left[1])), int(round(right[1]))
+        # Lines: every column from the top, every column from the bottom, the two corner rows.
+        start_row = np.concatenate([cols.top, cols.bottom, [row_l, row_r]]) - oy
+        start_col = np.concatenate([cols.x, cols.x, [cols.x[first], cols.x[last]]]) - ox
+        inward = np.ones(2 * c + 2, np.int64)
+        inward[c : 2 * c] = -1
+        inward[-1] = -1
+        vertical = np.ones(2 * c + 2, bool)
+        vertical[-2:] = False
+        thick = (cols.bottom - cols.top) // 2
+        corner_half = min(4, c // 2)
+        half = np.concatenate([thick, thick, [corner_half, corner_half]])
+        slope = np.concatenate([_abs_slope(cols.top), _abs_slope(cols.bottom), [0.0, 0.0]])
+        off = _refine_lines(proj, start_row, start_col, inward, vertical, half, slope,
+                            (slice(0, c), slice(c, 2 * c)))
+        top = cols.top + off[:c]
+        bottom = cols.bottom - off[c : 2 * c]
+        left = np.array([cols.x[first] + off[-2], left[1]])
+        right = np.array([cols.x[last] - off[-1], right[1]])
 
-    upper = np.vstack([left, np.stack([x, top], 1), right])
-    lower = np.vstack([right, np.stack([x[::-1], bottom[::-1]], 1), left])
-    half = n_points // 2
-    return np.vstack([_resample_open(upper, half), _resample_open(lower, half)])
+    # Loop: left corner, upper contour, right corner, lower contour back, left corner.
+    xs = np.concatenate([[left[0]], x, [right[0]], x[::-1], [left[0]]])
+    ys = np.concatenate([[left[1]], top, [right[1]], bottom[::-1], [left[1]]])
+    return _resample_loop(xs, ys, x.size + 1, n_points // 2)

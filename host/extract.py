@@ -14,7 +14,7 @@ from lipcap.errors import InputArrayError
 from .calib import LipCalibration, Roi
 from .contour import outer_contour
 from .regions import keep_lip_regions
-from .threshold import lip_mask
+from .threshold import ThresholdLUT, lip_mask
 from .validate import check_bgr_image
 
 
@@ -64,6 +64,7 @@ def extract_contour(
     n_points: int = 200,
     subpixel: bool = True,
     roi_applied: bool = False,
+    masker=None,
 ) -> Extraction:
     """Outer lip contour of one frame.
 
@@ -80,6 +81,9 @@ def extract_contour(
     roi_applied : bool
         ``image`` is the ROI crop already; coordinates are still returned in
         the full frame.
+    masker : callable, optional
+        ``masker(crop) -> bool mask``; default :func:`lip_mask` with the
+        calibration's thresholds (an :class:`Extractor` passes its lookup table).
 
     Returns
     -------
@@ -96,7 +100,7 @@ def extract_contour(
         crop = image
     else:
         crop = crop_roi(image, roi)
-    candidates = lip_mask(crop, calib.thresholds)
+    candidates = masker(crop) if masker is not None else lip_mask(crop, calib.thresholds)
     regions = keep_lip_regions(candidates, calib.min_area, calib.max_area)
     if not regions.found:
         return Extraction(False, None, regions.mask, roi)
@@ -105,3 +109,32 @@ def extract_contour(
         return Extraction(False, None, regions.mask, roi)
     contour = contour + np.array([roi.x, roi.y], dtype=np.float64)
     return Extraction(True, contour, regions.mask, roi)
+
+
+class Extractor:
+    """The extraction chain for a stream of frames with one calibration.
+
+    Builds the threshold lookup table once (under a second), then each call
+    runs :func:`extract_contour` with it.
+
+    Parameters
+    ----------
+    calib : LipCalibration
+    n_points : int
+        Contour points N (even).
+    subpixel : bool
+        Sub-pixel edge refinement.
+    """
+
+    def __init__(self, calib: LipCalibration, n_points: int = 200, subpixel: bool = True) -> None:
+        if n_points < 4 or n_points % 2:
+            raise InputArrayError(f"n_points must be an even number >= 4, got {n_points}")
+        self.calib = calib
+        self.n_points = n_points
+        self.subpixel = subpixel
+        self._lut = ThresholdLUT(calib.thresholds)
+
+    def __call__(self, image: np.ndarray, roi_applied: bool = False) -> Extraction:
+        """Extract one frame; see :func:`extract_contour`."""
+        return extract_contour(image, self.calib, self.n_points, self.subpixel,
+                               roi_applied, masker=self._lut)

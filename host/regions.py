@@ -72,24 +72,31 @@ def keep_lip_regions(mask: np.ndarray, min_area: int, max_area: int | None = Non
     if max_area is not None and max_area < min_area:
         raise InputArrayError(f"max_area ({max_area}) is smaller than min_area ({min_area})")
     m8 = mask.view(np.uint8) if mask.dtype == np.bool_ else (mask != 0).view(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(m8, connectivity=8, ltype=cv2.CV_32S)
-    areas = stats[1:, cv2.CC_STAT_AREA]
-    keep = areas >= min_area
-    if max_area is not None:
-        keep &= areas <= max_area
-    ids = np.flatnonzero(keep) + 1
-    if ids.size == 0:
-        return Regions(np.zeros(mask.shape, dtype=bool), None, (), int(n - 1))
-    if ids.size == n - 1:
-        kept = m8.astype(bool)
-    else:
-        lut = np.zeros(n, dtype=bool)
-        lut[ids] = True
-        kept = lut[labels]
-    s = stats[ids]
-    x0 = int(s[:, cv2.CC_STAT_LEFT].min())
-    y0 = int(s[:, cv2.CC_STAT_TOP].min())
-    x1 = int((s[:, cv2.CC_STAT_LEFT] + s[:, cv2.CC_STAT_WIDTH]).max() - 1)
-    y1 = int((s[:, cv2.CC_STAT_TOP] + s[:, cv2.CC_STAT_HEIGHT]).max() - 1)
-    kept_areas = tuple(sorted((int(a) for a in areas[ids - 1]), reverse=True))
-    return Regions(kept, (x0, y0, x1, y1), kept_areas, int(n - 1))
+    n, labels = cv2.connectedComponentsWithAlgorithm(m8, 8, cv2.CV_32S, cv2.CCL_BBDT)
+    # Counting every region's pixels (OpenCV's statistics pass) costs more than
+    # the labelling itself; instead only regions whose bounding box could hold
+    # min_area pixels are counted, inside that box. The boxes come from the
+    # regions' outer borders (RETR_CCOMP also reports regions inside holes).
+    contours, hierarchy = cv2.findContours(m8, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    kept = np.zeros(mask.shape, dtype=bool)
+    kept_areas = []
+    x0 = y0 = 1 << 30
+    x1 = y1 = -1
+    for contour, link in zip(contours, hierarchy[0] if hierarchy is not None else ()):
+        if link[3] != -1:  # the border of a hole
+            continue
+        x, y, w, h = cv2.boundingRect(contour)
+        if w * h < min_area:
+            continue
+        px, py = contour[0, 0]
+        box = labels[y : y + h, x : x + w]
+        part = box == labels[py, px]
+        area = int(np.count_nonzero(part))
+        if area < min_area or (max_area is not None and area > max_area):
+            continue
+        kept[y : y + h, x : x + w] |= part
+        kept_areas.append(area)
+        x0, y0, x1, y1 = min(x0, x), min(y0, y), max(x1, x + w - 1), max(y1, y + h - 1)
+    if not kept_areas:
+        return Regions(kept, None, (), int(n - 1))
+    return Regions(kept, (x0, y0, x1, y1), tuple(sorted(kept_areas, reverse=True)), int(n - 1))

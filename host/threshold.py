@@ -167,3 +167,48 @@ def lip_mask(image: np.ndarray, thr: HSIThresholds) -> np.ndarray:
         if thr.sat_min <= 0.0 and not bool(thr.hue_contains(0.0)):
             mask &= (x != 0) | (y != 0)  # grey has H = 0 by definition
     return mask
+
+
+class ThresholdLUT:
+    """The same mask as :func:`lip_mask`, by table lookup: 16 MiB, one byte per colour.
+
+    Building evaluates :func:`lip_mask` once on all 2²⁴ colours (under a
+    second); afterwards a frame costs a channel pad, a mask and one gather,
+    about a third of the arithmetic path. Used at camera rate, where the
+    thresholds change rarely.
+
+    Parameters
+    ----------
+    thr : HSIThresholds
+    """
+
+    _CHUNK = 1 << 20  # colours per build step (bounds the temporaries to ~30 MB)
+
+    def __init__(self, thr: HSIThresholds) -> None:
+        if not np.little_endian:  # the pixel-as-uint32 code below relies on it
+            raise RuntimeError("ThresholdLUT needs a little-endian machine; use lip_mask instead")
+        self.thresholds = thr
+        table = np.empty(1 << 24, dtype=np.uint8)
+        for start in range(0, 1 << 24, self._CHUNK):
+            code = np.arange(start, start + self._CHUNK, dtype=np.uint32)
+            # Code layout matches a little-endian BGRA pixel read as uint32: B | G<<8 | R<<16.
+            bgr = np.stack([code & 0xFF, (code >> 8) & 0xFF, (code >> 16) & 0xFF], axis=-1)
+            colours = bgr.astype(np.uint8).reshape(1024, 1024, 3)
+            table[start : start + self._CHUNK] = lip_mask(colours, thr).ravel()
+        self._table = table
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        """Lip-candidate mask of a BGR image.
+
+        Parameters
+        ----------
+        image : ndarray, shape (H, W, 3), uint8
+
+        Returns
+        -------
+        mask : ndarray, shape (H, W), bool
+        """
+        check_bgr_image(image)
+        code = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2BGRA).view(np.uint32)[..., 0]
+        np.bitwise_and(code, 0xFFFFFF, out=code)
+        return np.take(self._table, code).view(np.bool_)
