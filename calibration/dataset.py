@@ -1,0 +1,67 @@
+"""Pair a folder of frames with a folder of hand-made lip masks."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from lipcap.errors import DatasetError
+from lipcap.host.frame_source import list_images, read_image
+
+from .thresholds import LabelledFrame
+
+
+def read_mask(path: str | os.PathLike) -> np.ndarray:
+    """A binary mask PNG as bool (H, W): white (> 127) = lip.
+
+    Raises
+    ------
+    DatasetError
+        If the file cannot be read as an image.
+    """
+    path = Path(path)
+    data = np.fromfile(str(path), dtype=np.uint8) if path.is_file() else np.zeros(0, np.uint8)
+    mask = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
+    if mask is None:
+        raise DatasetError(f"{path}: not a readable mask image")
+    return mask > 127
+
+
+def load_labelled(frames_dir: str | os.PathLike, masks_dir: str | os.PathLike) -> list[LabelledFrame]:
+    """Frames and their masks, matched by file stem, sorted by frame name.
+
+    Raises
+    ------
+    DatasetError
+        Naming the file: a frame without a mask, a mask without a frame, an
+        unreadable image or mask, a mask of another size, or a mask with no
+        lip pixels.
+    """
+    frames = list_images(frames_dir)
+    masks_dir = Path(masks_dir)
+    if not masks_dir.is_dir():
+        raise DatasetError(f"{masks_dir}: masks folder not found")
+    masks = {p.stem: p for p in masks_dir.iterdir() if p.suffix.lower() == ".png"}
+    stems = {p.stem for p in frames}
+    missing = [p.name for p in frames if p.stem not in masks]
+    if missing:
+        raise DatasetError(f"no mask in {masks_dir} for frame(s): {', '.join(missing[:10])}"
+                           + (" …" if len(missing) > 10 else "")
+                           + " (masks are PNG files with the frame's file stem)")
+    orphans = sorted(m for m in masks if m not in stems)
+    if orphans:
+        raise DatasetError(f"mask(s) without a frame in {frames_dir}: "
+                           + ", ".join(f"{m}.png" for m in orphans[:10]))
+    out = []
+    for p in frames:
+        image = read_image(p)
+        mask = read_mask(masks[p.stem])
+        if mask.shape != image.shape[:2]:
+            raise DatasetError(f"{masks[p.stem]}: mask is {mask.shape[1]}x{mask.shape[0]}, "
+                               f"its frame {p.name} is {image.shape[1]}x{image.shape[0]}")
+        if not mask.any():
+            raise DatasetError(f"{masks[p.stem]}: mask has no lip pixels (white = lip)")
+        out.append(LabelledFrame(p.name, image, mask))
+    return out

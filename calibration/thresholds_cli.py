@@ -1,0 +1,31 @@
+"""``lipcap calibrate thresholds``."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .dataset import load_labelled
+from .thresholds import calibrate_thresholds
+
+
+def main_thresholds(args: argparse.Namespace) -> int:
+    frames = load_labelled(args.frames, args.masks)
+    print(f"calibrating on {len(frames)} labelled frames …", file=sys.stderr)
+    result = calibrate_thresholds(frames, margin=args.margin, source=str(args.frames))
+    calib = result.calibration
+    t = calib.thresholds
+    print(f"{'frame':<28} IoU")
+    for f, v in zip(frames, result.per_frame_iou):
+        print(f"{f.name:<28} {v:.3f}")
+    print(f"{'mean':<28} {calib.mean_iou:.3f}")
+    print(f"hue {t.hue_min:.1f}..{t.hue_max:.1f} deg  sat {t.sat_min:.3f}..{t.sat_max:.3f}  "
+          f"int {t.int_min:.1f}..{t.int_max:.1f}  min_area {calib.min_area} px  "
+          f"ROI x={calib.roi.x} y={calib.roi.y} {calib.roi.w}x{calib.roi.h}")
+    calib.save(args.out)
+    print(f"wrote {args.out}", file=sys.stderr)
+    if args.report:
+        from .report import calibration_sheet
+
+        calibration_sheet(frames, calib, result.per_frame_iou, args.report)
+        print(f"wrote {args.report}", file=sys.stderr)
+    return 0

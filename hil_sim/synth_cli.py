@@ -1,0 +1,55 @@
+"""``lipcap synth``: write a synthetic recording with ground truth."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import cv2
+from tqdm import tqdm
+
+from lipcap.errors import ConfigError
+
+from .recording import write_metadata
+from .synth import generate_sequence
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--size must look like 320x240, got {text!r}") from None
+    if w < 64 or h < 48 or w % 2 or h % 2:
+        raise ConfigError(f"--size must be even and at least 64x48, got {text!r}")
+    return w, h
+
+
+def write_synthetic(out: Path, n_frames: int, seed: int, lips: str, size: tuple[int, int],
+                    fps: float, fmt: str, subject: int = 0) -> None:
+    """Render a synthetic sequence into a recording folder (see hil_sim/RECORDING.md)."""
+    if n_frames < 1:
+        raise ConfigError(f"--frames must be >= 1, got {n_frames}")
+    (out / "frames").mkdir(parents=True, exist_ok=True)
+    (out / "masks").mkdir(exist_ok=True)
+    params = [cv2.IMWRITE_JPEG_QUALITY, 92] if fmt == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 9]
+    with (out / "truth.jsonl").open("w") as truth:
+        frames = generate_sequence(n_frames, seed=seed, lips=lips, size=size, subject=subject)
+        for k, f in enumerate(tqdm(frames, total=n_frames, unit="frame", file=sys.stderr,
+                                   desc="synth", disable=None)):
+            name = f"{k:06d}.{fmt}"
+            cv2.imwrite(str(out / "frames" / name), f.image, params)
+            cv2.imwrite(str(out / "masks" / f"{k:06d}.png"), f.lip_mask.astype("uint8") * 255,
+                        [cv2.IMWRITE_PNG_COMPRESSION, 9])
+            outline = [[round(float(x), 3), round(float(y), 3)] for x, y in f.outline[::2]]
+            truth.write(json.dumps({"frame": k, "file": name, "outline": outline,
+                                    "opening": round(f.shape.opening, 3)}) + "\n")
+    write_metadata(out, fps, size, source="synthetic", lips=lips, seed=seed, subject=subject,
+                   generator="lipcap.hil_sim.synth")
+
+
+def main_synth(args: argparse.Namespace) -> int:
+    size = parse_size(args.size)
+    write_synthetic(Path(args.out), args.frames, args.seed, args.lips, size, args.fps, args.format)
+    print(f"wrote {args.frames} frames to {args.out}", file=sys.stderr)
+    return 0

@@ -1,0 +1,95 @@
+"""The lipcap command, run as a user would (in-process for speed, and once as a subprocess)."""
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from lipcap.cli import build_parser, main
+from lipcap.hil_sim.recording import bundled_recording, open_recording
+
+COMMANDS = [[], ["demo"], ["extract"], ["calibrate"], ["calibrate", "thresholds"], ["synth"],
+            ["bench"], ["bench", "extract"]]
+
+
+@pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "lipcap")
+def test_help_on_every_command(cmd, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(cmd + ["--help"])
+    assert exc.value.code == 0
+    assert "usage: lipcap" in capsys.readouterr().out
+
+
+def test_console_script_runs():
+    out = subprocess.run([sys.executable, "-m", "lipcap.cli", "--version"], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.startswith("lipcap ")
+
+
+def test_every_subparser_is_listed():
+    names = set(build_parser()._subparsers._group_actions[0].choices)
+    assert {"demo", "extract", "calibrate", "synth", "bench"} <= names
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rec")
+    assert main(["synth", "--out", str(d), "--frames", "14", "--seed", "4"]) == 0
+    return d
+
+
+def test_synth_writes_a_recording(recording):
+    rec = open_recording(recording)
+    assert rec.fps == 15.0 and rec.meta["frame_size"] == [320, 240]
+    truth = rec.truth()
+    assert len(truth) == 14 and truth[0]["outline"].shape[1] == 2
+    assert len(list((recording / "masks").glob("*.png"))) == 14
+
+
+def test_calibrate_then_extract(recording, tmp_path, capsys):
+    calib = tmp_path / "calib.json"
+    report = tmp_path / "report.png"
+    assert main(["calibrate", "thresholds", str(recording / "frames"), "--masks",
+                 str(recording / "masks"), "--out", str(calib), "--report", str(report)]) == 0
+    printed = capsys.readouterr().out
+    assert "mean" in printed and "000013.png" in printed
+    mean_iou = float(printed.split("mean")[1].split()[0])
+    assert mean_iou > 0.85
+    assert cv2.imread(str(report)) is not None
+
+    # A damaged frame in the input is reported in its line and the run goes on.
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for p in sorted((recording / "frames").glob("*.png"))[:5]:
+        (frames / p.name).write_bytes(p.read_bytes())
+    (frames / "000002.png").write_bytes(b"garbage")
+    cv2.imwrite(str(frames / "000009.png"), np.full((240, 320, 3), (120, 150, 205), np.uint8))
+    out = tmp_path / "out.jsonl"
+    assert main(["extract", str(frames), "--calib", str(calib), "--out", str(out), "--points", "100"]) == 0
+    lines = [json.loads(s) for s in out.read_text().splitlines()]
+    assert [ln["frame"] for ln in lines] == list(range(6))
+    assert lines[2]["found"] is False and "000002.png" in lines[2]["error"]
+    assert lines[5]["file"] == "000009.png" and lines[5]["found"] is False and "contour" not in lines[5]
+    good = [ln for ln in lines if ln["found"]]
+    assert len(good) == 4 and all(len(ln["contour"]) == 100 for ln in good)
+    assert "000002.png" in capsys.readouterr().err
+
+
+def test_errors_are_one_clear_line(tmp_path, capsys):
+    assert main(["extract", str(tmp_path), "--calib", str(tmp_path / "none.json"),
+                 "--out", str(tmp_path / "o.jsonl")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("lipcap: error:") and "calibration file not found" in err
+
+
+def test_demo_on_the_bundled_recording(tmp_path, capsys):
+    assert open_recording(bundled_recording()).meta["frame_size"] == [320, 240]
+    assert main(["demo", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["lips_found"] == summary["frames"] == 120
+    assert summary["contour_error_px"]["median"] <= 0.5
+    assert summary["contour_error_px"]["p95"] <= 1.0
+    for name in ("overlay.mp4", "overlay.png", "contours.jsonl", "calib.json"):
+        assert (tmp_path / name).stat().st_size > 0
