@@ -15,7 +15,13 @@ Steps, all in the coordinates of the image handed in (``x`` = column,
    height ``e`` crossing the window of rows ``[a, b]``, the coverages sum to
    ``b + 0.5 - e``, which gives ``e``. The window widens where the edge is
    steep (near the corners) so the whole transition is inside it. The two
-   mouth corners are refined the same way along their row.
+   mouth corners are refined the same way along their row. The projection is
+   luma (BT.601, ``cv2.COLOR_BGR2GRAY``) whenever lip and skin differ enough
+   in brightness: the OAK delivers NV12, whose chroma has half the resolution
+   (4:2:0), so colour edges are blurred and shifted by up to half a pixel
+   while luma edges are not. Only for lips about as bright as the skin is the
+   lip-minus-skin colour direction used; with neither contrast the contour
+   stays at pixel precision.
 3. **Outline.** Left corner → upper contour → right corner → lower contour,
    closed.
 4. **Resampling.** Each half is resampled evenly by arc length to ``N / 2``
@@ -90,22 +96,15 @@ def scan_columns(mask: np.ndarray, bbox: tuple[int, int, int, int] | None = None
     return ColumnEdges(cols + x0, top[cols] + y0, bottom[cols] + y0)
 
 
-def _smooth(values: np.ndarray, width: int) -> np.ndarray:
-    """Running mean along a 1-D array (ends repeated), ``width`` odd."""
-    if values.size < 2:
-        return values
-    row = values.astype(np.float64).reshape(1, -1)
-    return cv2.blur(row, (width, 1), borderType=cv2.BORDER_REPLICATE).ravel()
-
-
-def _abs_slope(edge: np.ndarray) -> np.ndarray:
-    """|d edge / d position|, central differences inside, one-sided at the ends."""
-    s = np.zeros(edge.size)
-    if edge.size > 1:
-        e = edge.astype(np.float64)
-        s[1:-1] = np.abs(e[2:] - e[:-2]) * 0.5
-        s[0] = abs(e[1] - e[0])
-        s[-1] = abs(e[-1] - e[-2])
+def _abs_slope(edges: np.ndarray) -> np.ndarray:
+    """|d edge / d position| along the last axis: central differences inside,
+    one-sided at the ends (zeros for a single position)."""
+    e = edges.astype(np.float64)
+    s = np.zeros(e.shape)
+    if e.shape[-1] > 1:
+        s[..., 1:-1] = np.abs(e[..., 2:] - e[..., :-2]) * 0.5
+        s[..., 0] = np.abs(e[..., 1] - e[..., 0])
+        s[..., -1] = np.abs(e[..., -1] - e[..., -2])
     return s
 
 
@@ -117,21 +116,24 @@ def _refine_lines(
     vertical: np.ndarray,
     half: np.ndarray,
     slope: np.ndarray,
-    smooth_groups: tuple[slice, ...],
-) -> np.ndarray:
+    n_cols: int,
+) -> tuple[np.ndarray, float]:
     """Sub-pixel edge offsets along many pixel lines of a projected image at once.
 
     Line ``j`` starts at its first lip pixel ``(start_row[j], start_col[j])``
     and moves into the lip by ``inward[j]`` (+1 or -1) rows when
     ``vertical[j]``, else columns. ``half`` limits how far inside the lip
-    level is sampled; ``slope`` widens the window; levels are smoothed within
-    each ``smooth_groups`` slice (neighbouring columns).
+    level is sampled; ``slope`` widens the window. Lines ``0 … n_cols-1`` and
+    ``n_cols … 2 n_cols-1`` are two runs of neighbouring columns whose skin
+    and lip levels are smoothed along the run.
 
     Returns
     -------
-    ndarray, shape (L,)
+    offsets : ndarray, shape (L,)
         Edge position along each line, in pixels inward from the start pixel's
         centre (negative: the edge lies outside the start pixel's centre).
+    contrast : float
+        Mean |lip level - skin level| over the lines.
     """
     pad = _MAX_HALF_WINDOW + max(_OUT_OFFSET) + 1
     padded = cv2.copyMakeBorder(proj, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
@@ -146,10 +148,12 @@ def _refine_lines(
     rows = np.arange(prof.shape[0])
     in_level = 0.5 * (prof[rows, c + np.minimum(_IN_OFFSET[0], half)]
                       + prof[rows, c + np.minimum(_IN_OFFSET[1], half)])
-    for g in smooth_groups:
-        out_level[g] = _smooth(out_level[g], 7)
-        in_level[g] = _smooth(in_level[g], 7)
+    if n_cols > 1:  # levels vary slowly along the mouth: average neighbouring columns
+        both = np.stack([out_level[: 2 * n_cols], in_level[: 2 * n_cols]]).reshape(4, n_cols)
+        both = cv2.blur(both, (7, 1), borderType=cv2.BORDER_REPLICATE).reshape(2, 2 * n_cols)
+        out_level[: 2 * n_cols], in_level[: 2 * n_cols] = both
     span = in_level - out_level
+    contrast = float(np.abs(span).mean())
     span[np.abs(span) < 1e-6] = 1e-6
     cov = (prof - out_level[:, None]) / span[:, None]
     np.clip(cov, 0.0, 1.0, out=cov)
@@ -159,7 +163,7 @@ def _refine_lines(
     in_window = (k[None, :] >= -w_out[:, None]) & (k[None, :] <= w_in[:, None])
     total = (cov * in_window).sum(axis=1)
     # Coverages over the window [-w_out, w_in] sum to (w_in + 0.5) - edge.
-    return w_in + 0.5 - total
+    return w_in + 0.5 - total, contrast
 
 
 def _edge_samples(plane: np.ndarray, cols: ColumnEdges, oy: int, ox: int) -> tuple[np.ndarray, np.ndarray]:
@@ -179,20 +183,9 @@ def _edge_samples(plane: np.ndarray, cols: ColumnEdges, oy: int, ox: int) -> tup
     return samples[: 2 * c], samples[2 * c :]
 
 
-def _projection(crop: np.ndarray, cols: ColumnEdges, oy: int, ox: int) -> np.ndarray | None:
-    """The crop projected on the direction along which lip and skin differ.
-
-    Luma (BT.601, what ``cv2.COLOR_BGR2GRAY`` computes) is preferred whenever
-    lip and skin differ enough in brightness: the OAK delivers NV12, whose
-    chroma has half the resolution (4:2:0), so colour edges are blurred and
-    shifted by up to half a pixel while luma edges are not. Only for lips
-    about as bright as the skin is the full colour difference used. None when
-    neither has usable contrast (the contour then stays at pixel precision).
-    """
-    gray = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
-    lip, skin = _edge_samples(gray, cols, oy, ox)
-    if abs(lip.mean() - skin.mean()) >= _MIN_CONTRAST:
-        return gray
+def _colour_projection(crop: np.ndarray, cols: ColumnEdges, oy: int, ox: int) -> np.ndarray | None:
+    """The crop projected on its mean lip-minus-skin colour direction, or None
+    when lip and skin do not differ in colour either."""
     lip, skin = _edge_samples(crop, cols, oy, ox)
     d = lip.mean(axis=0) - skin.mean(axis=0)
     norm = float(np.linalg.norm(d))
@@ -268,15 +261,13 @@ def outer_contour(
     left = np.array([x[first], 0.5 * (top[first] + bottom[first])])
     right = np.array([x[last], 0.5 * (top[last] + bottom[last])])
 
-    proj = None
     if subpixel:
         # Work on the mouth's neighbourhood only.
         m = _MAX_HALF_WINDOW + max(_OUT_OFFSET)
         h, w = image.shape[:2]
         ox, oy = max(int(cols.x[first]) - m, 0), max(int(cols.top.min()) - m, 0)
         ex, ey = min(int(cols.x[last]) + m + 1, w), min(int(cols.bottom.max()) + m + 1, h)
-        proj = _projection(np.ascontiguousarray(image[oy:ey, ox:ex]), cols, oy, ox)
-    if proj is not None:
+        crop = np.ascontiguousarray(image[oy:ey, ox:ex])
         c = cols.x.size
         row_l, row_r = int(round(left[1])), int(round(right[1]))
         # Lines: every column from the top, every column from the bottom, the two corner rows.
@@ -290,13 +281,19 @@ def outer_contour(
         thick = (cols.bottom - cols.top) // 2
         corner_half = min(4, c // 2)
         half = np.concatenate([thick, thick, [corner_half, corner_half]])
-        slope = np.concatenate([_abs_slope(cols.top), _abs_slope(cols.bottom), [0.0, 0.0]])
-        off = _refine_lines(proj, start_row, start_col, inward, vertical, half, slope,
-                            (slice(0, c), slice(c, 2 * c)))
-        top = cols.top + off[:c]
-        bottom = cols.bottom - off[c : 2 * c]
-        left = np.array([cols.x[first] + off[-2], left[1]])
-        right = np.array([cols.x[last] - off[-1], right[1]])
+        slope = np.zeros(2 * c + 2)
+        slope[: 2 * c] = _abs_slope(np.concatenate([cols.top, cols.bottom]).reshape(2, c)).ravel()
+        lines = (start_row, start_col, inward, vertical, half, slope, c)
+        # Luma first (see _colour_projection for when colour is used instead).
+        off, contrast = _refine_lines(cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY), *lines)
+        if contrast < _MIN_CONTRAST:
+            proj = _colour_projection(crop, cols, oy, ox)
+            off = _refine_lines(proj, *lines)[0] if proj is not None else None
+        if off is not None:
+            top = cols.top + off[:c]
+            bottom = cols.bottom - off[c : 2 * c]
+            left = np.array([cols.x[first] + off[-2], left[1]])
+            right = np.array([cols.x[last] - off[-1], right[1]])
 
     # Loop: left corner, upper contour, right corner, lower contour back, left corner.
     xs = np.concatenate([[left[0]], x, [right[0]], x[::-1], [left[0]]])

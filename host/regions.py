@@ -18,6 +18,8 @@ from lipcap.errors import InputArrayError
 
 from .validate import check_mask
 
+_MANY_REGIONS = 32  # above this many regions, count areas in one vectorised pass
+
 
 @dataclass(frozen=True)
 class Regions:
@@ -77,6 +79,8 @@ def keep_lip_regions(mask: np.ndarray, min_area: int, max_area: int | None = Non
     # the labelling itself; instead only regions whose bounding box could hold
     # min_area pixels are counted, inside that box. The boxes come from the
     # regions' outer borders (RETR_CCOMP also reports regions inside holes).
+    if n - 1 > _MANY_REGIONS:
+        return _keep_by_statistics(m8, n, min_area, max_area)
     contours, hierarchy = cv2.findContours(m8, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
     kept = np.zeros(mask.shape, dtype=bool)
     kept_areas = []
@@ -100,3 +104,29 @@ def keep_lip_regions(mask: np.ndarray, min_area: int, max_area: int | None = Non
     if not kept_areas:
         return Regions(kept, None, (), int(n - 1))
     return Regions(kept, (x0, y0, x1, y1), tuple(sorted(kept_areas, reverse=True)), int(n - 1))
+
+
+def _keep_by_statistics(m8, n, min_area, max_area) -> Regions:
+    """Area filter from OpenCV's per-region statistics: vectorised, for masks
+    with many specks where a loop over the regions would be slow."""
+    _, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+        m8, 8, cv2.CV_32S, cv2.CCL_BBDT
+    )
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    keep = areas >= min_area
+    if max_area is not None:
+        keep &= areas <= max_area
+    ids = np.flatnonzero(keep) + 1
+    kept = np.zeros(m8.shape, dtype=bool)
+    if ids.size == 0:
+        return Regions(kept, None, (), int(n - 1))
+    s = stats[ids]
+    x0 = int(s[:, cv2.CC_STAT_LEFT].min())
+    y0 = int(s[:, cv2.CC_STAT_TOP].min())
+    x1 = int((s[:, cv2.CC_STAT_LEFT] + s[:, cv2.CC_STAT_WIDTH]).max() - 1)
+    y1 = int((s[:, cv2.CC_STAT_TOP] + s[:, cv2.CC_STAT_HEIGHT]).max() - 1)
+    lut = np.zeros(n, dtype=bool)
+    lut[ids] = True
+    kept[y0 : y1 + 1, x0 : x1 + 1] = lut[labels[y0 : y1 + 1, x0 : x1 + 1]]
+    kept_areas = tuple(sorted((int(a) for a in areas[ids - 1]), reverse=True))
+    return Regions(kept, (x0, y0, x1, y1), kept_areas, int(n - 1))

@@ -1,0 +1,110 @@
+"""``lipcap bench extract``: host time per frame of the extraction chain.
+
+Runs on one core (the process is pinned to one CPU and OpenCV to one thread)
+over synthetic 320×240 frames with the ROI set to the whole frame, and beside
+it a straightforward NumPy reference of the same steps in the same process:
+float64 HSI by the formula, comparisons on H, S, I, OpenCV's default labelling
+with statistics, and pixel-level contours. Prints what it measured.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from .calib import Roi
+from .contour import outer_contour
+from .extract import Extractor, crop_roi
+from .hsi import bgr_to_hsi
+from .threshold import threshold_hsi
+
+
+def reference_chain(image: np.ndarray, calib) -> np.ndarray | None:
+    """The same steps written plainly (the baseline the fast chain is compared with)."""
+    crop = crop_roi(image, calib.roi)
+    mask = threshold_hsi(bgr_to_hsi(crop), calib.thresholds).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    keep = np.zeros(n, bool)
+    keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= calib.min_area
+    kept = keep[labels]
+    if not kept.any():
+        return None
+    return outer_contour(crop, kept, 200, subpixel=False)
+
+
+def _pin_one_core() -> str:
+    try:
+        cpu = min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpu})
+        pinned = f"pinned to CPU {cpu}"
+    except (AttributeError, OSError):
+        pinned = "not pinned (no sched_setaffinity)"
+    cv2.setNumThreads(1)
+    return pinned
+
+
+def _time(fn, frames, repeat: int) -> np.ndarray:
+    times = []
+    for _ in range(repeat):
+        for img in frames:
+            t0 = time.perf_counter()
+            fn(img)
+            times.append(time.perf_counter() - t0)
+    return np.asarray(times)
+
+
+def main_bench_extract(args: argparse.Namespace) -> int:
+    from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
+    from lipcap.hil_sim.synth import generate_sequence
+
+    pinned = _pin_one_core()
+    rendered = list(tqdm(generate_sequence(args.frames, seed=42), total=args.frames, unit="frame",
+                         file=sys.stderr, desc="frames", disable=None))
+    calib = calibrate_thresholds(
+        [LabelledFrame(str(k), f.image, f.lip_mask) for k, f in enumerate(rendered[:15])]
+    ).calibration
+    calib = dataclasses.replace(calib, roi=Roi(0, 0, 320, 240))
+    frames = [f.image for f in rendered]
+    t_build = time.perf_counter()
+    extractor = Extractor(calib)
+    t_build = time.perf_counter() - t_build
+    for img in frames[:10]:  # warm caches and lazy initialisation of both
+        extractor(img)
+        reference_chain(img, calib)
+    # Interleave passes so drift in machine load hits both alike.
+    fast, ref = [], []
+    for _ in range(args.repeat):
+        fast.append(_time(extractor, frames, 1))
+        ref.append(_time(lambda im: reference_chain(im, calib), frames, 1))
+    fast, ref = np.concatenate(fast) * 1e3, np.concatenate(ref) * 1e3
+    found = sum(extractor(img).found for img in frames)
+
+    def row(name, t):
+        med = float(np.median(t))
+        return {"chain": name, "median_ms": round(med, 4), "p99_ms": round(float(np.percentile(t, 99)), 4),
+                "fps_at_median": round(1000.0 / med, 1)}
+
+    rows = [row("lipcap (LUT threshold, sub-pixel contour)", fast),
+            row("NumPy reference (float HSI, pixel contour)", ref)]
+    print(f"lipcap bench extract — {len(frames)} synthetic 320x240 frames x {args.repeat} passes, "
+          f"ROI 320x240, N=200, one core ({pinned}), {platform.processor() or platform.machine()}")
+    print(f"  {'chain':<46}{'median ms':>10}{'p99 ms':>10}{'fps':>9}")
+    for r in rows:
+        print(f"  {r['chain']:<46}{r['median_ms']:>10.3f}{r['p99_ms']:>10.3f}{r['fps_at_median']:>9.0f}")
+    speedup = rows[1]["median_ms"] / rows[0]["median_ms"]
+    print(f"  speed-up over the reference (median): {speedup:.1f}x; lips found in {found}/{len(frames)}; "
+          f"threshold table built once in {t_build * 1e3:.0f} ms")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"rows": rows, "speedup": round(speedup, 2), "frames": len(frames),
+                       "repeat": args.repeat, "pinning": pinned, "lut_build_ms": round(t_build * 1e3, 1)},
+                      fh, indent=2)
+    return 0
