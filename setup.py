@@ -15,7 +15,8 @@ setup(
     python_requires=">=3.10",
     packages=["lipcap"] + [f"lipcap.{p}" for p in SUBPACKAGES],
     package_dir={"lipcap": "lipcap", **{f"lipcap.{p}": p for p in SUBPACKAGES}},
-    package_data={"lipcap.hil_sim": ["recordings/*/*", "recordings/*/frames/*"]},
+    package_data={"lipcap.hil_sim": ["recordings/*/*.json*", "recordings/*/frames/*",
+                                    "recordings/*/masks/*", "footage/*.json"]},
     install_requires=[
         "numpy>=2.0,<3",
         "opencv-contrib-python-headless==5.1.0.95",

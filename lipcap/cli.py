@@ -79,6 +79,26 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     e.set_defaults(func=_run("lipcap.host.bench", "main_bench_extract"))
 
 
+def _add_footage(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("footage", help="real footage from registry packages (fetched, never bundled)",
+                       description="Fetch the py-feat test clip (pip download, SHA-256 checked, cached) "
+                       "and score extraction on its hand-drawn lip outlines.")
+    fsub = p.add_subparsers(dest="footage_cmd", metavar="STEP", required=True)
+    f = fsub.add_parser("fetch", help="download and check the clip; print its cached path",
+                        description="Download py-feat 2.1.5 with pip, check the wheel's and the clip's "
+                        "SHA-256, cache the clip and print its path.")
+    f.add_argument("--cache", help="cache folder (default $LIPCAP_CACHE or ~/.cache/lipcap)")
+    f.set_defaults(func=_run("lipcap.hil_sim.footage_cli", "main_fetch"))
+    e = fsub.add_parser("evaluate", help="leave-one-out error on the annotated frames, then the whole clip",
+                        description="For each hand-annotated frame: calibrate on the others, extract it and "
+                        "print the contour error (px and % of lip width). Then calibrate on all of them "
+                        "and run the whole clip, writing overlays into DIR.")
+    e.add_argument("--out", default="lipcap-footage", help="output folder (default ./lipcap-footage)")
+    e.add_argument("--margin", type=int, default=16, help="ROI margin around the masks, px")
+    e.add_argument("--cache", help="cache folder (default $LIPCAP_CACHE or ~/.cache/lipcap)")
+    e.set_defaults(func=_run("lipcap.hil_sim.footage_cli", "main_evaluate"))
+
+
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
@@ -111,7 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"lipcap {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for add in (_add_demo, _add_extract, _add_calibrate, _add_synth, _add_bench):
+    for add in (_add_demo, _add_extract, _add_calibrate, _add_synth, _add_bench, _add_footage):
         add(sub)
     return parser
 

@@ -1,0 +1,96 @@
+"""``lipcap footage``: fetch the real clip and score extraction on its hand-drawn outlines."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
+from lipcap.host.calib import Roi
+from lipcap.host.extract import Extractor
+from lipcap.host.metrics import contour_error
+from lipcap.overlay import overlay
+
+from .footage import fetch_clip, load_annotations, read_video
+
+
+def main_fetch(args: argparse.Namespace) -> int:
+    path = fetch_clip(Path(args.cache) if args.cache else None)
+    print(path)
+    return 0
+
+
+def _crop_view(frame, contour, truth, roi, label):
+    """The ROI enlarged 3x with the contour (blue) and the hand-drawn outline (green)."""
+    crop = frame[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w]
+    off = np.array([roi.x, roi.y])
+    return overlay(crop, None if contour is None else contour - off,
+                   None if truth is None else truth - off, scale=3, label=label)
+
+
+def main_evaluate(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    frames = read_video(fetch_clip(Path(args.cache) if args.cache else None))
+    anns = load_annotations()
+    shape = frames[0].shape[:2]
+    labelled = {a.frame: LabelledFrame(str(a.frame), frames[a.frame], a.mask(shape)) for a in anns}
+
+    # Leave one annotated frame out, calibrate on the rest, score the one left out.
+    rows, tiles = [], []
+    for a in anns:
+        train = [labelled[b.frame] for b in anns if b.frame != a.frame]
+        calib = calibrate_thresholds(train, margin=args.margin).calibration
+        res = Extractor(calib)(frames[a.frame])
+        err = contour_error(res.contour, a.outer) if res.found else None
+        rows.append({"frame": a.frame, "found": res.found, "error_px": err,
+                     "error_pct_of_width": None if err is None else 100 * err / a.width,
+                     "lip_width_px": a.width, "calibrated_on": [b.frame for b in anns if b.frame != a.frame]})
+        label = f"frame {a.frame} held out: " + (f"{err:.2f} px = {100 * err / a.width:.1f} % of width"
+                                                 if err is not None else "not found")
+        # Same-sized tiles: a fixed window around the hand-drawn outline.
+        cx, cy = (int(v) for v in a.outer.mean(axis=0))
+        view = Roi(max(cx - 80, 0), max(cy - 45, 0), 160, 90)
+        tiles.append(_crop_view(frames[a.frame], res.contour, a.outer, view, label))
+        print(f"frame {a.frame:4d}: " + (f"error {err:.2f} px ({100 * err / a.width:.1f} % of the "
+                                          f"{a.width:.0f} px lip width)" if err is not None else "lips not found"))
+    errs = np.array([r["error_pct_of_width"] for r in rows if r["error_pct_of_width"] is not None])
+
+    # The whole clip with thresholds from every annotated frame.
+    calib = calibrate_thresholds(list(labelled.values()), margin=args.margin).calibration
+    calib.save(out / "calib.json")
+    extractor = Extractor(calib)
+    found = 0
+    writer = None
+    with (out / "contours.jsonl").open("w") as fh:
+        for k, f in enumerate(tqdm(frames, unit="frame", file=sys.stderr, desc="clip", disable=None)):
+            res = extractor(f)
+            found += res.found
+            fh.write(json.dumps({"frame": k, "found": bool(res.found), "contour": None if not res.found else
+                                 np.round(res.contour, 3).tolist()}) + "\n")
+            img = _crop_view(f, res.contour, None, calib.roi, f"frame {k}")
+            if writer is None:
+                writer = cv2.VideoWriter(str(out / "clip_overlay.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
+                                         24.0, (img.shape[1], img.shape[0]))
+            writer.write(img)
+    writer.release()
+    sheet = np.vstack([np.hstack(tiles[i : i + 2]) if i + 1 < len(tiles) else
+                       np.hstack([tiles[i], np.zeros_like(tiles[i])]) for i in range(0, len(tiles), 2)])
+    cv2.imwrite(str(out / "held_out.png"), sheet)
+    summary = {"held_out": rows,
+               "held_out_error_pct_of_width": {"mean": float(errs.mean()) if errs.size else None,
+                                               "max": float(errs.max()) if errs.size else None},
+               "clip_frames": len(frames), "clip_frames_found": found,
+               "note": "found is not correct: frames with a hand over the mouth or the mouth "
+                       "outside the calibrated ROI are found wrongly or not at all (the clip is not a head rig)"}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"held-out error: mean {summary['held_out_error_pct_of_width']['mean']:.1f} %, max "
+          f"{summary['held_out_error_pct_of_width']['max']:.1f} % of the lip width over {errs.size} frames; "
+          f"lips found in {found}/{len(frames)} clip frames")
+    print(f"wrote {out}/held_out.png, clip_overlay.mp4, contours.jsonl, calib.json, summary.json")
+    return 0

@@ -1,0 +1,38 @@
+"""The real-footage annotations (the clip itself is fetched by 'lipcap footage', never in tests)."""
+import json
+
+import numpy as np
+import pytest
+
+from lipcap.errors import FileFormatError
+from lipcap.hil_sim.footage import Annotation, load_annotations
+
+
+def test_shipped_annotations_are_valid_lip_outlines():
+    anns = load_annotations()
+    assert len(anns) >= 4
+    for a in anns:
+        assert 60 < a.width < 120  # lips ~80-95 px wide in the 640x360 clip
+        m = a.mask((360, 640))
+        assert 1000 < m.sum() < 4000
+        # Left corner first, upper contour above the lower one.
+        assert a.outer[0, 0] == a.outer[:, 0].min()
+
+
+def test_polygon_mask_follows_pixel_centre_convention():
+    square = Annotation(0, np.array([[2.0, 2.0], [5.0, 2.0], [5.0, 5.0], [2.0, 5.0]]), None)
+    m = square.mask((8, 8))
+    assert m[2:6, 2:6].all() and m.sum() == 16
+    ring = Annotation(0, np.array([[0.0, 0.0], [7.0, 0.0], [7.0, 7.0], [0.0, 7.0]]),
+                      np.array([[2.0, 2.0], [5.0, 2.0], [5.0, 5.0], [2.0, 5.0]]))
+    assert not ring.mask((8, 8))[3, 3] and ring.mask((8, 8))[0, 0]
+
+
+def test_damaged_annotation_file(tmp_path):
+    p = tmp_path / "a.json"
+    p.write_text(json.dumps({"frames": [{"frame": 0, "outer": [[1, 2]]}]}))
+    with pytest.raises(FileFormatError, match="3"):
+        load_annotations(p)
+    p.write_text("{")
+    with pytest.raises(FileFormatError):
+        load_annotations(p)
