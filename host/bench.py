@@ -108,3 +108,25 @@ def main_bench_extract(args: argparse.Namespace) -> int:
                        "repeat": args.repeat, "pinning": pinned, "lut_build_ms": round(t_build * 1e3, 1)},
                       fh, indent=2)
     return 0
+
+
+def main_bench_accuracy(args: argparse.Namespace) -> int:
+    from lipcap.hil_sim.evaluate import score_synthetic
+
+    print(f"lipcap bench accuracy — synthetic 320x240, calibrated on {args.calib_frames} frames of one "
+          f"sequence, scored on {args.frames} frames of another (same subject)")
+    print(f"  {'lips':<9}{'median px':>10}{'p95 px':>9}{'max px':>9}{'found':>8}{'pixel-level median':>20}")
+    out = {}
+    for lips in args.lips:
+        s = score_synthetic(lips, n_calib=args.calib_frames, n_test=args.frames)
+        e = s.errors
+        row = {"median_px": float(np.median(e)), "p95_px": float(np.percentile(e, 95)),
+               "max_px": float(e.max()), "found": s.found_fraction,
+               "pixel_level_median_px": float(np.median(s.pixel_errors))}
+        out[lips] = row
+        print(f"  {lips:<9}{row['median_px']:>10.3f}{row['p95_px']:>9.3f}{row['max_px']:>9.3f}"
+              f"{100 * row['found']:>7.0f}%{row['pixel_level_median_px']:>20.3f}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(out, fh, indent=2)
+    return 0

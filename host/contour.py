@@ -45,7 +45,6 @@ from .validate import check_bgr_image, check_mask
 _OUT_OFFSET = (3, 4)
 _IN_OFFSET = (2, 3)
 _MAX_HALF_WINDOW = 6
-_DESPIKE_WIDTH = 5
 _MIN_CONTRAST = 6.0  # lip-skin difference (0-255 units) below which edges stay at pixel precision
 
 
@@ -95,23 +94,6 @@ def scan_columns(mask: np.ndarray, bbox: tuple[int, int, int, int] | None = None
     bottom = sub.shape[0] - 1 - sub[::-1].argmax(axis=0)
     cols = np.flatnonzero(has)
     return ColumnEdges(cols + x0, top[cols] + y0, bottom[cols] + y0)
-
-
-def despike(cols: ColumnEdges, width: int = _DESPIKE_WIDTH) -> ColumnEdges:
-    """Running median of the top and bottom rows along the columns.
-
-    A lip-coloured speck touching the lip, or a few lip pixels that fail the
-    threshold at the edge, make one- or two-column spikes and notches in the
-    column scan. A running median removes features narrower than half its
-    width and leaves monotonic runs and smooth extrema as they are.
-    """
-    if cols.x.size < width:
-        return cols
-    r = width // 2
-    both = np.pad(np.stack([cols.top, cols.bottom]), ((0, 0), (r, r)), mode="edge")
-    windows = np.lib.stride_tricks.sliding_window_view(both, width, axis=1)  # (2, C, width)
-    med = np.partition(windows, r, axis=-1)[..., r]
-    return ColumnEdges(cols.x, med[0], med[1])
 
 
 def _abs_slope(edges: np.ndarray) -> np.ndarray:
@@ -272,7 +254,6 @@ def outer_contour(
     cols = scan_columns(mask, bbox)
     if cols.x.size < 2:
         return None
-    cols = despike(cols)
     x = cols.x.astype(np.float64)
     top = cols.top.astype(np.float64)
     bottom = cols.bottom.astype(np.float64)

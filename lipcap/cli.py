@@ -77,6 +77,17 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--repeat", type=int, default=3, help="passes over the frames (default 3)")
     e.add_argument("--json", help="also write the figures as JSON here")
     e.set_defaults(func=_run("lipcap.host.bench", "main_bench_extract"))
+    a = bsub.add_parser(
+        "accuracy",
+        help="contour error on synthetic ground truth, sub-pixel vs pixel-level",
+        description="Calibrate on frames of one synthetic sequence, score the contour error on "
+        "frames of another (same subject), for natural and blue lips.",
+    )
+    a.add_argument("--frames", type=int, default=100, help="test frames per lip type (default 100)")
+    a.add_argument("--calib-frames", type=int, default=15, help="calibration frames (default 15)")
+    a.add_argument("--lips", nargs="+", choices=["natural", "blue"], default=["natural", "blue"])
+    a.add_argument("--json", help="also write the figures as JSON here")
+    a.set_defaults(func=_run("lipcap.host.bench", "main_bench_accuracy"))
 
 
 def _add_footage(sub: argparse._SubParsersAction) -> None:

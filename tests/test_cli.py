@@ -11,7 +11,7 @@ from lipcap.cli import build_parser, main
 from lipcap.hil_sim.recording import bundled_recording, open_recording
 
 COMMANDS = [[], ["demo"], ["extract"], ["calibrate"], ["calibrate", "thresholds"], ["synth"],
-            ["bench"], ["bench", "extract"], ["footage"], ["footage", "fetch"], ["footage", "evaluate"]]
+            ["bench"], ["bench", "extract"], ["bench", "accuracy"], ["footage"], ["footage", "fetch"], ["footage", "evaluate"]]
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "lipcap")

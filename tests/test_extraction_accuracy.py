@@ -1,6 +1,8 @@
 """The issue's accuracy targets on generated frames not used for calibration."""
 import numpy as np
+import pytest
 
+from lipcap.hil_sim.evaluate import score_synthetic
 from lipcap.hil_sim.synth import generate_sequence
 from lipcap.host.extract import Extractor, extract_contour
 from lipcap.host.metrics import contour_error
@@ -10,27 +12,16 @@ from conftest import SUBJECT
 N_TEST = 100
 
 
-def test_contour_error_targets(calibrated):
-    lips, result = calibrated
-    calib = result.calibration
-    assert result.calibration.mean_iou > 0.85
-    extractor = Extractor(calib)
-    errors, pixel_errors, found = [], [], 0
-    for f in generate_sequence(N_TEST, seed=202, lips=lips, subject=SUBJECT):
-        res = extractor(f.image)
-        if not res.found:
-            continue
-        found += 1
-        errors.append(contour_error(res.contour, f.outline))
-        if len(pixel_errors) < 20:
-            px = extract_contour(f.image, calib, subpixel=False)
-            pixel_errors.append(contour_error(px.contour, f.outline))
-    e = np.asarray(errors)
-    assert found >= 0.99 * N_TEST
+@pytest.mark.parametrize("lips", ["natural", "blue"])
+def test_contour_error_targets(lips):
+    score = score_synthetic(lips, n_test=N_TEST)
+    assert score.calibration.calibration.mean_iou > 0.85
+    e = score.errors
+    assert score.found_fraction >= 0.99
     assert np.median(e) <= 0.5, np.median(e)
     assert np.percentile(e, 95) <= 1.0, np.percentile(e, 95)
     # Sub-pixel edges are what beats the pixel-level contour.
-    assert np.median(e) < 0.5 * np.median(pixel_errors)
+    assert np.median(e) < 0.5 * np.median(score.pixel_errors)
 
 
 def test_extractor_and_function_agree(calibrated):
