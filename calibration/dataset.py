@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from lipcap.errors import DatasetError
-from lipcap.host.frame_source import list_images, read_image
+from lipcap.host.frame_source import decode_file, list_images, read_image
 
 from .thresholds import LabelledFrame
 
@@ -21,12 +21,7 @@ def read_mask(path: str | os.PathLike) -> np.ndarray:
     DatasetError
         If the file cannot be read as an image.
     """
-    path = Path(path)
-    data = np.fromfile(str(path), dtype=np.uint8) if path.is_file() else np.zeros(0, np.uint8)
-    mask = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
-    if mask is None:
-        raise DatasetError(f"{path}: not a readable mask image")
-    return mask > 127
+    return decode_file(path, cv2.IMREAD_GRAYSCALE, "mask image") > 127
 
 
 def load_labelled(frames_dir: str | os.PathLike, masks_dir: str | os.PathLike) -> list[LabelledFrame]:

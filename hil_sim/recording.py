@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from lipcap.errors import FileFormatError
+from lipcap.versioned_json import read_versioned
 
 FORMAT = "lipcap.recording"
 VERSION = 1
@@ -78,18 +79,9 @@ def open_recording(path: str | os.PathLike) -> Recording:
     """
     path = Path(path)
     meta_path = path / "recording.json"
-    try:
-        meta = json.loads(meta_path.read_text())
-    except FileNotFoundError:
-        raise FileFormatError(f"{path}: not a lipcap recording (no recording.json)") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FileFormatError(f"{meta_path}: damaged metadata ({exc})") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise FileFormatError(f"{meta_path}: not a lipcap recording (format "
-                              f"{meta.get('format') if isinstance(meta, dict) else None!r})")
-    if meta.get("version") != VERSION:
-        raise FileFormatError(f"{meta_path}: recording version {meta.get('version')!r} "
-                              f"is not supported (this lipcap reads version {VERSION})")
+    if not meta_path.is_file():
+        raise FileFormatError(f"{path}: not a lipcap recording (no recording.json)")
+    meta = read_versioned(meta_path, FORMAT, VERSION, "recording")
     for key in ("fps", "frame_size"):
         if key not in meta:
             raise FileFormatError(f"{meta_path}: metadata lacks {key!r}")

@@ -25,6 +25,7 @@ from typing import Optional
 from lipcap import __version__
 from lipcap.errors import ConfigError, FileFormatError
 from lipcap.typedconfig import from_dict, to_dict
+from lipcap.versioned_json import read_versioned
 
 from .threshold import HSIThresholds
 
@@ -105,22 +106,8 @@ class LipCalibration:
             If the file is missing, not JSON, of another format or version,
             or its contents are invalid.
         """
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise FileFormatError(f"{path}: calibration file not found") from None
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise FileFormatError(f"{path}: not a JSON calibration file ({exc})") from None
-        if not isinstance(data, dict) or data.get("format") != FORMAT:
-            got = data.get("format") if isinstance(data, dict) else type(data).__name__
-            raise FileFormatError(f"{path}: not a lipcap threshold calibration (format {got!r}, "
-                                  f"expected {FORMAT!r})")
-        if data.get("version") != VERSION:
-            raise FileFormatError(
-                f"{path}: calibration version {data.get('version')!r} is not supported by "
-                f"lipcap {__version__} (reads version {VERSION}); re-run 'lipcap calibrate thresholds'"
-            )
+        data = read_versioned(path, FORMAT, VERSION, "calibration file",
+                              fix="re-run 'lipcap calibrate thresholds'")
         try:
             return from_dict(cls, data, where=str(path))
         except ConfigError as exc:

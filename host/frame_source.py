@@ -47,8 +47,8 @@ def list_images(folder: str | os.PathLike) -> list[Path]:
     return files
 
 
-def read_image(path: str | os.PathLike) -> np.ndarray:
-    """Read one image as (H, W, 3) uint8 BGR (grey images are expanded).
+def decode_file(path: str | os.PathLike, flags: int = cv2.IMREAD_COLOR, what: str = "image") -> np.ndarray:
+    """Read and decode one image file with OpenCV ``flags``.
 
     Raises
     ------
@@ -56,13 +56,18 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         If the file is missing or cannot be decoded.
     """
     path = Path(path)
-    data = np.fromfile(str(path), dtype=np.uint8) if path.is_file() else None
-    if data is None:
+    if not path.is_file():
         raise DatasetError(f"{path}: file not found")
-    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    data = np.fromfile(str(path), dtype=np.uint8)
+    image = cv2.imdecode(data, flags) if data.size else None
     if image is None:
-        raise DatasetError(f"{path}: not a readable image (damaged or unsupported format)")
+        raise DatasetError(f"{path}: not a readable {what} (damaged or unsupported format)")
     return image
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """Read one image as (H, W, 3) uint8 BGR (grey images are expanded); see :func:`decode_file`."""
+    return decode_file(path, cv2.IMREAD_COLOR)
 
 
 def count_frames(source: str | os.PathLike) -> int | None:
