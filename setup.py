@@ -5,7 +5,7 @@
 """
 from setuptools import setup
 
-SUBPACKAGES = ["host", "calibration", "hil_sim", "firmware_pipeline"]
+SUBPACKAGES = ["host", "calibration", "hil_sim", "firmware_pipeline", "puppet"]
 
 setup(
     name="lipcap",
@@ -16,7 +16,8 @@ setup(
     packages=["lipcap"] + [f"lipcap.{p}" for p in SUBPACKAGES],
     package_dir={"lipcap": "lipcap", **{f"lipcap.{p}": p for p in SUBPACKAGES}},
     package_data={"lipcap.hil_sim": ["recordings/*/*.json*", "recordings/*/frames/*",
-                                    "recordings/*/masks/*", "footage/*.json"]},
+                                    "recordings/*/masks/*", "footage/*.json"],
+                  "lipcap.puppet": ["characters/*.npz"]},
     install_requires=[
         "numpy>=2.0,<3",
         "opencv-contrib-python-headless==5.1.0.95",

@@ -344,3 +344,59 @@ def generate_sequence(
 def with_lighting(look: Look, gain: float, cast: tuple[float, float, float]) -> Look:
     """A copy of ``look`` under other lighting (for lighting-change tests)."""
     return replace(look, gain=gain, cast=cast)
+
+
+def latent_mode_poses(
+    n_frames: int, seed: int, size: tuple[int, int] = (320, 240)
+) -> tuple[list[MouthShape], np.ndarray]:
+    """Poses driven by exactly three independent latent modes, with no rig drift.
+
+    Returns
+    -------
+    poses : list of MouthShape
+    modes : ndarray, shape (n_frames, 3)
+        Per frame: jaw opening (0 … 1), smile (-1 … 1), mouth width (-1 … 1).
+        The opening also thins the lips a little, as a real jaw does.
+    """
+    rng = np.random.default_rng(seed)
+    width, height = size
+    scale = width / 320.0
+    kernel = np.exp(-0.5 * (np.arange(-6, 7) / 2.5) ** 2)
+    kernel /= kernel.sum()
+
+    def smooth(v):
+        out = np.convolve(np.pad(v, 6, mode="edge"), kernel, mode="valid")
+        return out / max(np.abs(out).max(), 1e-9)
+
+    opening = np.clip(0.5 + 0.5 * smooth(rng.uniform(-1, 1, n_frames)), 0.0, 1.0)
+    smile = smooth(rng.uniform(-1, 1, n_frames))
+    wide = smooth(rng.uniform(-1, 1, n_frames))
+    poses = [
+        MouthShape(
+            cx=width / 2, cy=height / 2 + 6 * scale,
+            half_width=(76.0 + 8.0 * wide[k]) * scale,
+            upper_thickness=(15.0 - 3.0 * opening[k]) * scale,
+            lower_thickness=(20.0 - 4.0 * opening[k]) * scale,
+            opening=opening[k] * 48.0 * scale,
+            smile=3.0 * smile[k] * scale,
+        )
+        for k in range(n_frames)
+    ]
+    return poses, np.stack([opening, smile, wide], axis=1)
+
+
+def key_shape_poses(size: tuple[int, int] = (320, 240)) -> dict[str, MouthShape]:
+    """The speaker's versions of the character's four key shapes, for mapping tests and demos."""
+    width, height = size
+    s = width / 320.0
+    base = dict(cx=width / 2, cy=height / 2 + 6 * s)
+    return {
+        "open": MouthShape(**base, half_width=70 * s, upper_thickness=12 * s, lower_thickness=16 * s,
+                           opening=46 * s),
+        "closed": MouthShape(**base, half_width=76 * s, upper_thickness=15 * s, lower_thickness=20 * s,
+                             opening=0.0),
+        "clenched": MouthShape(**base, half_width=82 * s, upper_thickness=11 * s, lower_thickness=14 * s,
+                               opening=0.0, smile=-1.5 * s),
+        "e": MouthShape(**base, half_width=84 * s, upper_thickness=13 * s, lower_thickness=17 * s,
+                        opening=14 * s, smile=3.0 * s),
+    }

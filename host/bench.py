@@ -102,12 +102,44 @@ def main_bench_extract(args: argparse.Namespace) -> int:
     speedup = rows[1]["median_ms"] / rows[0]["median_ms"]
     print(f"  speed-up over the reference (median): {speedup:.1f}x; lips found in {found}/{len(frames)}; "
           f"threshold table built once in {t_build * 1e3:.0f} ms")
+    proj_us, map_us = _bench_projection_and_mapping(extractor, frames, calib)
+    print(f"  shape-model projection (n=3, N=200): median {proj_us:.1f} us/frame; "
+          f"E_map mapping: median {map_us:.1f} us/frame")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"rows": rows, "speedup": round(speedup, 2), "frames": len(frames),
-                       "repeat": args.repeat, "pinning": pinned, "lut_build_ms": round(t_build * 1e3, 1)},
-                      fh, indent=2)
+                       "repeat": args.repeat, "pinning": pinned, "lut_build_ms": round(t_build * 1e3, 1),
+                       "projection_us": round(proj_us, 2), "mapping_us": round(map_us, 2)}, fh, indent=2)
     return 0
+
+
+def _bench_projection_and_mapping(extractor, frames, calib) -> tuple[float, float]:
+    """Median per-frame time (µs) of α = U_nᵀ(f − μ)/σ and of α_cg = E_map X α."""
+    from lipcap.calibration.mapping import correspondence_matrix, fit_mapping
+    from lipcap.calibration.shape import fit_shape_model
+    from lipcap.hil_sim.synth import Look, NATURAL_LIPS, SKIN, key_shape_poses, render
+    from lipcap.puppet.character import Character, default_character_path
+
+    contours = [r.contour for r in (extractor(img) for img in frames) if r.found]
+    model = fit_shape_model(np.stack(contours), calib, n_components=3)
+    dog = Character.load(default_character_path())
+    names, coeffs = [], []
+    for name, pose in key_shape_poses().items():
+        res = extractor(render(pose, Look(NATURAL_LIPS, SKIN), seed=1).image)
+        names.append(name)
+        coeffs.append(model.project(res.contour))
+    mapping = fit_mapping(np.stack(coeffs, 1), correspondence_matrix(names, dog.key_names),
+                          dog.coefficients[:2])
+    t_proj, t_map = [], []
+    for c in contours * 5:
+        t0 = time.perf_counter()
+        a = model.project(c)
+        t1 = time.perf_counter()
+        mapping.apply(a)
+        t2 = time.perf_counter()
+        t_proj.append(t1 - t0)
+        t_map.append(t2 - t1)
+    return float(np.median(t_proj) * 1e6), float(np.median(t_map) * 1e6)
 
 
 def main_bench_accuracy(args: argparse.Namespace) -> int:

@@ -24,6 +24,7 @@ def _add_extract(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--calib", required=True, help="calibration JSON from 'lipcap calibrate thresholds'")
     p.add_argument("--out", required=True, help="output JSON-lines file")
     p.add_argument("--points", type=int, default=200, help="contour points N (even, default 200)")
+    p.add_argument("--model", help='lip shape model: adds "coefficients" (in SDs) to found frames')
     p.set_defaults(func=_run("lipcap.host.extract_cli", "main_extract"))
 
 
@@ -44,6 +45,41 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--margin", type=int, default=16, help="ROI margin around the masks' union, px")
     t.add_argument("--report", help="optional PNG: frames with true and calibrated masks")
     t.set_defaults(func=_run("lipcap.calibration.thresholds_cli", "main_thresholds"))
+    s = csub.add_parser(
+        "shape",
+        help="lip shape model (PCA of contours) from sample frames",
+        description="Extract the contours of all frames, fit the principal-component lip shape "
+        "model, print the explained variance per component, and write the model plus a PNG "
+        "report (mean ± 1 SD per component, explained-variance bars).",
+    )
+    s.add_argument("frames", help="folder of images or a video")
+    s.add_argument("--calib", required=True, help="threshold calibration JSON")
+    s.add_argument("--out", required=True, help="model file to write (.npz)")
+    s.add_argument("--components", type=int, help="components kept (default: enough for --variance)")
+    s.add_argument("--variance", type=float, default=0.95,
+                   help="cumulative explained variance to reach when --components is not given")
+    s.add_argument("--points", type=int, default=200, help="contour points N (default 200)")
+    s.add_argument("--report", help="PNG report path (default: the model path with .png)")
+    s.set_defaults(func=_run("lipcap.calibration.shape_cli", "main_shape"))
+    m = csub.add_parser(
+        "mapping",
+        help="E_map from key frames of the speaker and the character's key shapes",
+        description="Extract and project key frames (images, or frame indices of --recording), "
+        "match them to the character's key shapes, fit E_map = A_cg Aᵀ (A Aᵀ)⁻¹ with "
+        "A = X A_lip S, and print the residual of the mapped key frames.",
+    )
+    m.add_argument("--lip-model", required=True, help="lip shape model from 'lipcap calibrate shape'")
+    m.add_argument("--keys", required=True,
+                   help="KEY=FRAME,… e.g. open=a.png,closed=b.png,clenched=c.png,e=d.png "
+                   "(a key may repeat for several frames)")
+    m.add_argument("--recording", help="folder or video that integer FRAMEs index into")
+    m.add_argument("--character", help="character file (default: the bundled dog)")
+    m.add_argument("--character-components", type=int,
+                   help="character components n_cg driven (default 2, as in the paper)")
+    m.add_argument("--x", help="exchange matrix X: 'paper' (= -1,0,0;0,-1,0) or rows "
+                   "'1,0,0;0,1,0'; default: the paper's pattern with signs chosen from the data")
+    m.add_argument("--out", required=True, help="mapping JSON to write")
+    m.set_defaults(func=_run("lipcap.calibration.mapping_cli", "main_mapping"))
 
 
 def _add_synth(sub: argparse._SubParsersAction) -> None:

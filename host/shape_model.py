@@ -1,0 +1,172 @@
+"""Principal-component lip shape model (paper section 2.3).
+
+A contour ``(N, 2)`` becomes the vector ``f`` of ``2N`` numbers
+``[x0, y0, x1, y1, …]`` after **normalisation**: the ROI centre of the
+calibration is subtracted (so the model does not depend on where the ROI
+sits in the frame), units stay pixels (the rig fixes the camera distance).
+The normalisation is stored with the model and undone on reconstruction.
+
+With ``μ`` the mean vector and ``U_n`` the first ``n`` principal directions
+(rows of :attr:`LipShapeModel.components`), the coefficients are
+
+    α = U_nᵀ (f − μ) / σ
+
+in **units of each component's standard deviation** ``σ`` over the frames
+the model was fitted on: ±1 is the mean ± one standard deviation of the
+paper's figure 3. Reconstruction is ``f = μ + U_n (σ α)``.
+
+Sign convention: each component's largest-magnitude entry is positive, so
+refits of similar data give comparable coefficients.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import zipfile
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lipcap import __version__
+from lipcap.errors import FileFormatError, InputArrayError
+
+FORMAT = "lipcap.lip-shape-model"
+VERSION = 1
+
+
+def flatten_contour(contour: np.ndarray) -> np.ndarray:
+    """(N, 2) → (2N,) as ``[x0, y0, x1, y1, …]``."""
+    return np.asarray(contour, dtype=np.float64).reshape(-1)
+
+
+@dataclass(frozen=True)
+class LipShapeModel:
+    """A fitted lip shape model.
+
+    Attributes
+    ----------
+    mean : ndarray, shape (2N,)
+        Mean normalised contour vector μ.
+    components : ndarray, shape (n, 2N)
+        Unit principal directions (rows), sign convention applied.
+    std : ndarray, shape (n,)
+        Standard deviation of each component's coefficient over the fit frames (pixels).
+    explained_variance_ratio : ndarray, shape (r,)
+        Fraction of the total variance of every component of the fit (r >= n).
+    origin : ndarray, shape (2,)
+        Subtracted from contour points before flattening (the ROI centre).
+    meta : dict
+        Provenance: ``n_frames``, ``calibration`` (the threshold calibration as a dict),
+        ``source``, ``lipcap_version``.
+    """
+
+    mean: np.ndarray
+    components: np.ndarray
+    std: np.ndarray
+    explained_variance_ratio: np.ndarray
+    origin: np.ndarray
+    meta: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    @property
+    def n_points(self) -> int:
+        return self.mean.size // 2
+
+    @property
+    def n_components(self) -> int:
+        return self.components.shape[0]
+
+    def _vector(self, contour: np.ndarray) -> np.ndarray:
+        c = np.asarray(contour, dtype=np.float64)
+        if c.shape != (self.n_points, 2):
+            raise InputArrayError(f"contour must have shape ({self.n_points}, 2) for this model, got {c.shape}")
+        if not np.isfinite(c).all():
+            raise InputArrayError("contour contains NaN or infinite coordinates")
+        return flatten_contour(c - self.origin)
+
+    def project(self, contour: np.ndarray) -> np.ndarray:
+        """Coefficients α (n,) of one contour, in standard deviations.
+
+        Parameters
+        ----------
+        contour : ndarray, shape (N, 2)
+            Input-frame pixel coordinates (as :mod:`lipcap.host.contour` gives).
+        """
+        return self.components @ (self._vector(contour) - self.mean) / self.std
+
+    def project_many(self, contours: np.ndarray) -> np.ndarray:
+        """Coefficients (K, n) of contours (K, N, 2)."""
+        c = np.asarray(contours, dtype=np.float64)
+        if c.ndim != 3 or c.shape[1:] != (self.n_points, 2):
+            raise InputArrayError(f"contours must have shape (K, {self.n_points}, 2), got {c.shape}")
+        if not np.isfinite(c).all():
+            raise InputArrayError("contours contain NaN or infinite coordinates")
+        f = (c - self.origin).reshape(c.shape[0], -1)
+        return (f - self.mean) @ self.components.T / self.std
+
+    def reconstruct(self, alpha: np.ndarray) -> np.ndarray:
+        """Contour (N, 2) in input-frame pixels from coefficients α (n,) in standard deviations."""
+        a = np.asarray(alpha, dtype=np.float64)
+        if a.shape != (self.n_components,) or not np.isfinite(a).all():
+            raise InputArrayError(f"alpha must be {self.n_components} finite numbers, got {a!r}")
+        f = self.mean + (a * self.std) @ self.components
+        return f.reshape(-1, 2) + self.origin
+
+    def identity(self) -> str:
+        """A short hash of the model's arrays (what a mapping file refers to)."""
+        h = hashlib.sha256()
+        for arr in (self.mean, self.components, self.std, self.origin):
+            h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+        return h.hexdigest()[:16]
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the model as ``.npz``: arrays plus a JSON header with format and version."""
+        header = {"format": FORMAT, "version": VERSION, "n_points": self.n_points,
+                  "n_components": self.n_components, "units": "standard deviations of the fit data",
+                  "normalisation": {"kind": "roi-centre", "origin": self.origin.tolist(), "scale": 1.0},
+                  "lipcap_version": __version__, **self.meta}
+        buf = io.BytesIO()
+        np.savez(buf, header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
+                 mean=self.mean, components=self.components, std=self.std,
+                 explained_variance_ratio=self.explained_variance_ratio, origin=self.origin)
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_bytes(buf.getvalue())
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "LipShapeModel":
+        """Read a model file, checking format, version and array shapes.
+
+        Raises
+        ------
+        FileFormatError
+            If the file is missing, damaged, of another format or version, or inconsistent.
+        """
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                header = json.loads(bytes(z["header"]).decode())
+                arrays = {k: np.array(z[k]) for k in
+                          ("mean", "components", "std", "explained_variance_ratio", "origin")}
+        except FileNotFoundError:
+            raise FileFormatError(f"{path}: lip model file not found") from None
+        except (OSError, ValueError, KeyError, UnicodeDecodeError, json.JSONDecodeError, zipfile.BadZipFile) as exc:
+            raise FileFormatError(f"{path}: not a readable lipcap lip model ({exc})") from None
+        if header.get("format") != FORMAT:
+            raise FileFormatError(f"{path}: not a lipcap lip model (format {header.get('format')!r})")
+        if header.get("version") != VERSION:
+            raise FileFormatError(f"{path}: lip model version {header.get('version')!r} is not supported "
+                                  f"(this lipcap reads version {VERSION}); re-run 'lipcap calibrate shape'")
+        mean, comp, std = arrays["mean"], arrays["components"], arrays["std"]
+        n, n2 = int(header.get("n_components", -1)), 2 * int(header.get("n_points", -1))
+        if mean.shape != (n2,) or comp.shape != (n, n2) or std.shape != (n,) or arrays["origin"].shape != (2,):
+            raise FileFormatError(f"{path}: array shapes do not match the header (damaged file)")
+        if not all(np.isfinite(a).all() for a in arrays.values()) or (std <= 0).any():
+            raise FileFormatError(f"{path}: non-finite values or non-positive deviations (damaged file)")
+        meta = {k: header[k] for k in ("n_frames", "calibration", "source") if k in header}
+        meta["lipcap_version"] = header.get("lipcap_version")
+        return cls(mean, comp, std, arrays["explained_variance_ratio"], arrays["origin"], meta)

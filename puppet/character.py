@@ -1,0 +1,162 @@
+"""A CG character: a 2-D mesh, its key shapes, and their principal components (paper 3.1).
+
+A character file (``.npz``, format ``lipcap.character`` version 1) holds
+
+- ``triangles`` (T, 3) vertex indices and ``colours`` (V, 3) RGB in 0 … 1;
+- ``keys`` (K', V, 2): the vertex positions of each key shape, in character
+  units (x right, y up, the head about 1.4 wide);
+- the PCA of the key shapes: ``mean`` (2V,), ``components`` (n_cg, 2V),
+  ``std`` (n_cg,) and ``coefficients`` A_cg (n_cg, K') in **standard
+  deviations** of the key shapes (the units of the link);
+- a JSON header: names of the key shapes, the neutral key, provenance.
+
+Any shape is ``f_cg = mean + components.T @ (std * α_cg)``.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import zipfile
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from lipcap.errors import FileFormatError, InputArrayError
+from lipcap.pca import pca_fit
+
+FORMAT = "lipcap.character"
+VERSION = 1
+KEY_NAMES = ("open", "closed", "clenched", "e")
+
+
+@dataclass(frozen=True)
+class Character:
+    """A loaded or built character (see module docstring for the arrays)."""
+
+    name: str
+    triangles: np.ndarray
+    colours: np.ndarray
+    key_names: tuple[str, ...]
+    keys: np.ndarray
+    mean: np.ndarray
+    components: np.ndarray
+    std: np.ndarray
+    coefficients: np.ndarray
+    explained_variance_ratio: np.ndarray
+    neutral: str = "closed"
+    meta: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    @classmethod
+    def from_keys(cls, name: str, triangles: np.ndarray, colours: np.ndarray,
+                  key_names: Sequence[str], keys: np.ndarray, neutral: str = "closed",
+                  meta: dict[str, Any] | None = None) -> "Character":
+        """Build a character from its key shapes, fitting their PCA (all components kept)."""
+        keys = np.asarray(keys, dtype=np.float64)
+        if keys.ndim != 3 or keys.shape[2] != 2 or keys.shape[0] != len(key_names):
+            raise InputArrayError(f"keys must be (K', V, 2) with one per name, got {keys.shape}")
+        if neutral not in key_names:
+            raise InputArrayError(f"neutral key {neutral!r} is not among {list(key_names)}")
+        fit = pca_fit(keys.reshape(keys.shape[0], -1))
+        coeffs = ((keys.reshape(keys.shape[0], -1) - fit.mean) @ fit.components.T / fit.std).T
+        return cls(name, np.asarray(triangles, np.int32), np.asarray(colours, np.float32),
+                   tuple(key_names), keys, fit.mean, fit.components, fit.std, coeffs,
+                   fit.explained_variance_ratio, neutral, dict(meta or {}))
+
+    @property
+    def n_vertices(self) -> int:
+        return self.keys.shape[1]
+
+    @property
+    def n_components(self) -> int:
+        return self.components.shape[0]
+
+    def key_coefficients(self, name: str) -> np.ndarray:
+        """A_cg column of one key shape (n_cg,), in standard deviations."""
+        return self.coefficients[:, self.key_names.index(name)]
+
+    @property
+    def neutral_coefficients(self) -> np.ndarray:
+        """Coefficients of the rest pose (the neutral key shape)."""
+        return self.key_coefficients(self.neutral)
+
+    def offsets(self) -> np.ndarray:
+        """Per-component vertex offsets (n_cg, V, 2) of one standard deviation: for the vertex shader."""
+        return (self.components * self.std[:, None]).reshape(self.n_components, -1, 2)
+
+    def shape(self, alpha: np.ndarray) -> np.ndarray:
+        """Vertex positions (V, 2) for coefficients α_cg (up to n_cg numbers; missing ones are 0)."""
+        a = np.zeros(self.n_components)
+        alpha = np.asarray(alpha, dtype=np.float64).ravel()
+        if alpha.size > self.n_components or not np.isfinite(alpha).all():
+            raise InputArrayError(f"alpha must be at most {self.n_components} finite numbers, got {alpha!r}")
+        a[: alpha.size] = alpha
+        return (self.mean + (a * self.std) @ self.components).reshape(-1, 2)
+
+    def identity(self) -> str:
+        """A short hash of the character's geometry (what HELLO and mapping files name)."""
+        h = hashlib.sha256()
+        for arr in (self.triangles, self.keys, self.mean, self.components, self.std):
+            h.update(np.ascontiguousarray(arr).tobytes())
+        return h.hexdigest()[:16]
+
+    def save(self, path: str | os.PathLike) -> None:
+        header = {"format": FORMAT, "version": VERSION, "name": self.name,
+                  "key_names": list(self.key_names), "neutral": self.neutral,
+                  "units": "coefficients in standard deviations of the key shapes", **self.meta}
+        buf = io.BytesIO()
+        np.savez_compressed(buf, header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
+                            triangles=self.triangles, colours=self.colours, keys=self.keys,
+                            mean=self.mean, components=self.components, std=self.std,
+                            coefficients=self.coefficients,
+                            explained_variance_ratio=self.explained_variance_ratio)
+        Path(path).write_bytes(buf.getvalue())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "Character":
+        """Read a character file.
+
+        Raises
+        ------
+        FileFormatError
+            If it is missing, damaged, of another format or version, or inconsistent.
+        """
+        path = Path(path)
+        names = ("triangles", "colours", "keys", "mean", "components", "std", "coefficients",
+                 "explained_variance_ratio")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                header = json.loads(bytes(z["header"]).decode())
+                arr = {k: np.array(z[k]) for k in names}
+        except FileNotFoundError:
+            raise FileFormatError(f"{path}: character file not found") from None
+        except (OSError, ValueError, KeyError, UnicodeDecodeError, json.JSONDecodeError, zipfile.BadZipFile) as exc:
+            raise FileFormatError(f"{path}: not a readable lipcap character ({exc})") from None
+        if header.get("format") != FORMAT:
+            raise FileFormatError(f"{path}: not a lipcap character (format {header.get('format')!r})")
+        if header.get("version") != VERSION:
+            raise FileFormatError(f"{path}: character version {header.get('version')!r} is not supported "
+                                  f"(this lipcap reads version {VERSION})")
+        k, v = arr["keys"].shape[0], arr["keys"].shape[1]
+        n = arr["components"].shape[0]
+        ok = (arr["colours"].shape == (v, 3) and arr["mean"].shape == (2 * v,)
+              and arr["components"].shape == (n, 2 * v) and arr["std"].shape == (n,)
+              and arr["coefficients"].shape == (n, k) and len(header.get("key_names", ())) == k
+              and arr["triangles"].ndim == 2 and arr["triangles"].shape[1] == 3
+              and (arr["triangles"].size == 0 or arr["triangles"].max() < v))
+        if not ok:
+            raise FileFormatError(f"{path}: array shapes are inconsistent (damaged file)")
+        meta = {kk: vv for kk, vv in header.items()
+                if kk not in ("format", "version", "name", "key_names", "neutral", "units")}
+        return cls(header.get("name", path.stem), arr["triangles"], arr["colours"],
+                   tuple(header["key_names"]), arr["keys"], arr["mean"], arr["components"],
+                   arr["std"], arr["coefficients"], arr["explained_variance_ratio"],
+                   header.get("neutral", "closed"), meta)
+
+
+def default_character_path() -> Path:
+    """The bundled default puppet (a dog, generated by :mod:`lipcap.puppet.dog`)."""
+    return Path(__file__).resolve().parent / "characters" / "dog.npz"

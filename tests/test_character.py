@@ -1,0 +1,61 @@
+import ast
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lipcap.errors import FileFormatError
+from lipcap.puppet.character import KEY_NAMES, Character, default_character_path
+from lipcap.puppet.dog import build_dog
+
+
+@pytest.fixture(scope="module")
+def dog():
+    return Character.load(default_character_path())
+
+
+def test_bundled_file_is_what_the_code_generates(dog):
+    built = build_dog()
+    np.testing.assert_array_equal(dog.triangles, built.triangles)
+    np.testing.assert_allclose(dog.keys, built.keys)
+    np.testing.assert_allclose(dog.coefficients, built.coefficients, atol=1e-12)
+    assert dog.identity() == built.identity()
+
+
+def test_four_key_shapes_and_their_pca(dog):
+    assert dog.key_names == KEY_NAMES and dog.neutral == "closed"
+    assert dog.n_components == 3  # four shapes span three directions
+    # Jaw opening dominates, as for the paper's dog (91.9 %).
+    assert dog.explained_variance_ratio[0] > 0.85
+    # Coefficients are in standard deviations over the key shapes.
+    np.testing.assert_allclose(dog.coefficients.std(axis=1, ddof=1), 1.0, rtol=1e-9)
+    for j, name in enumerate(dog.key_names):
+        np.testing.assert_allclose(dog.shape(dog.coefficients[:, j]), dog.keys[j], atol=1e-9)
+    # The first component separates "open" from the three near-closed shapes
+    # (2.0 would be the most four values with one SD allow).
+    a1 = dog.coefficients[0]
+    assert np.argmax(np.abs(a1)) == 0 and abs(a1[0] - a1[1:].mean()) > 1.5
+
+
+def test_open_mouth_drops_the_jaw(dog):
+    closed = dog.shape(dog.key_coefficients("closed"))
+    opened = dog.shape(dog.key_coefficients("open"))
+    moved = np.linalg.norm(opened - closed, axis=1)
+    assert moved.max() > 0.2 and (moved < 1e-9).mean() > 0.5  # eyes, ears, head stay put
+    assert dog.offsets().shape == (3, dog.n_vertices, 2)
+
+
+def test_display_side_does_not_import_vision_code():
+    for path in Path(default_character_path()).parents[1].glob("*.py"):
+        tree = ast.parse(path.read_text())
+        names = [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+        names += [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+        assert not [m for m in names if "host" in m or "calibration" in m], path
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(FileFormatError, match="not found"):
+        Character.load(tmp_path / "none.npz")
+    (tmp_path / "junk.npz").write_bytes(b"PK\x03\x04junk")
+    with pytest.raises(FileFormatError, match="not a readable"):
+        Character.load(tmp_path / "junk.npz")
