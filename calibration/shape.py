@@ -8,7 +8,7 @@ import numpy as np
 from lipcap import __version__
 from lipcap.errors import InputArrayError
 from lipcap.host.calib import LipCalibration
-from lipcap.host.shape_model import LipShapeModel
+from lipcap.host.shape_model import LipShapeModel, normalise
 from lipcap.pca import pca_fit
 from lipcap.typedconfig import to_dict
 
@@ -27,20 +27,23 @@ def fit_shape_model(
     n_components: int | None = None,
     variance: float = DEFAULT_VARIANCE,
     source: str = "",
+    normalisation: str = "corners",
 ) -> LipShapeModel:
-    """PCA of K contours (K, N, 2) normalised to the calibration's ROI centre.
+    """PCA of K normalised contours (K, N, 2).
 
     Parameters
     ----------
     contours : (K, N, 2) array or sequence of (N, 2) arrays
         Input-frame pixel contours from the extraction chain.
     calib : LipCalibration
-        The calibration the contours came from (its ROI sets the normalisation;
-        it is stored in the model so later steps can extract with it).
+        The calibration the contours came from (stored in the model so later
+        steps can extract with it; its ROI centre is the ``"roi-centre"`` origin).
     n_components : int, optional
         Components kept; by default the fewest reaching ``variance``.
     variance : float
         Cumulative explained-variance target when ``n_components`` is None.
+    normalisation : str
+        ``"corners"`` or ``"roi-centre"`` (see :mod:`lipcap.host.shape_model`).
 
     Raises
     ------
@@ -58,8 +61,14 @@ def fit_shape_model(
         if k < n_components + 1:
             raise InputArrayError(f"{k} frames cannot give {n_components} components: "
                                   f"need at least {n_components + 1} frames with lips found")
-    origin = roi_centre(calib)
-    fit = pca_fit((c - origin).reshape(k, -1))
+    if not np.isfinite(c).all():
+        raise InputArrayError("contours contain NaN or infinite coordinates")
+    if normalisation == "corners":
+        n_pts = c.shape[1]
+        origin = (0.5 * (c[:, 0] + c[:, n_pts // 2])).mean(axis=0)
+    else:
+        origin = roi_centre(calib)
+    fit = pca_fit(normalise(c, normalisation, origin))
     n = n_components if n_components is not None else fit.n_for_variance(variance)
     if n > fit.components.shape[0]:
         raise InputArrayError(f"the contours vary along only {fit.components.shape[0]} directions; "
@@ -67,4 +76,4 @@ def fit_shape_model(
     meta: dict[str, Any] = {"n_frames": int(k), "calibration": to_dict(calib), "source": source,
                             "lipcap_version": __version__}
     return LipShapeModel(fit.mean, fit.components[:n], fit.std[:n], fit.explained_variance_ratio,
-                         origin, meta)
+                         origin, normalisation, meta)

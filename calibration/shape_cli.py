@@ -37,7 +37,7 @@ def main_shape(args: argparse.Namespace) -> int:
     contours, found = extract_all(args.frames, calib, args.points)
     print(f"lips found in {len(found)} frames", file=sys.stderr)
     model = fit_shape_model(contours, calib, n_components=args.components, variance=args.variance,
-                            source=str(args.frames))
+                            source=str(args.frames), normalisation=args.normalisation)
     cum = np.cumsum(model.explained_variance_ratio)
     print(f"{'component':>9} {'explained':>10} {'cumulative':>11} {'SD (px)':>8}")
     for i in range(model.n_components):

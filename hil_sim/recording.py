@@ -8,6 +8,7 @@ Layout (documented for users in ``hil_sim/RECORDING.md``)::
                            "frame_type": "BGR888i", "source": "synthetic", ...}
       frames/000000.png   one image per frame, sorted by name
       masks/000000.png    optional: true lip masks (white = lip), same stems
+      keys/open.png …     optional: the speaker's key shapes open, closed, clenched, e
       truth.jsonl         optional: one line per frame, {"frame", "file", "outline": [[x, y], ...],
                            "opening": px}, the true outer contour (input-frame pixels)
 """
@@ -42,6 +43,10 @@ class Recording:
     @property
     def masks_dir(self) -> Path:
         return self.path / "masks"
+
+    @property
+    def keys_dir(self) -> Path:
+        return self.path / "keys"
 
     @property
     def fps(self) -> float:

@@ -12,7 +12,7 @@ from tqdm import tqdm
 from lipcap.errors import ConfigError
 
 from .recording import write_metadata
-from .synth import generate_sequence
+from .synth import generate_sequence, key_shape_poses, render, sequence_looks
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -44,6 +44,12 @@ def write_synthetic(out: Path, n_frames: int, seed: int, lips: str, size: tuple[
             outline = [[round(float(x), 3), round(float(y), 3)] for x, y in f.outline[::2]]
             truth.write(json.dumps({"frame": k, "file": name, "outline": outline,
                                     "opening": round(f.shape.opening, 3)}) + "\n")
+    # The speaker's key shapes (for 'lipcap calibrate mapping'), under the first frame's light.
+    (out / "keys").mkdir(exist_ok=True)
+    look = sequence_looks(1, seed=seed, lips=lips, subject=subject)[0]
+    for name, pose in key_shape_poses(size).items():
+        cv2.imwrite(str(out / "keys" / f"{name}.{fmt}"), render(pose, look, size=size, seed=seed + 7).image,
+                    params)
     write_metadata(out, fps, size, source="synthetic", lips=lips, seed=seed, subject=subject,
                    generator="lipcap.hil_sim.synth")
 

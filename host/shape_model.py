@@ -1,10 +1,18 @@
 """Principal-component lip shape model (paper section 2.3).
 
 A contour ``(N, 2)`` becomes the vector ``f`` of ``2N`` numbers
-``[x0, y0, x1, y1, …]`` after **normalisation**: the ROI centre of the
-calibration is subtracted (so the model does not depend on where the ROI
-sits in the frame), units stay pixels (the rig fixes the camera distance).
-The normalisation is stored with the model and undone on reconstruction.
+``[x0, y0, x1, y1, …]`` after **normalisation**, one of
+
+- ``"corners"`` (default): the midpoint of the two mouth corners (points 0
+  and N/2) is subtracted from each contour. A whole-mouth shift, which is
+  the rig slipping on the head rather than a mouth shape, then does not move
+  the coefficients; the model does not depend on where the ROI sits either.
+- ``"roi-centre"``: the calibration's ROI centre is subtracted (a fixed
+  origin, so a whole-mouth shift is part of the shape).
+
+Units stay pixels (the rig fixes the camera distance). The normalisation is
+stored with the model; reconstruction adds back :attr:`origin` (the ROI
+centre, or the mean corner midpoint of the fit frames).
 
 With ``μ`` the mean vector and ``U_n`` the first ``n`` principal directions
 (rows of :attr:`LipShapeModel.components`), the coefficients are
@@ -34,13 +42,18 @@ import numpy as np
 from lipcap import __version__
 from lipcap.errors import FileFormatError, InputArrayError
 
+NORMALISATIONS = ("corners", "roi-centre")
 FORMAT = "lipcap.lip-shape-model"
 VERSION = 1
 
 
-def flatten_contour(contour: np.ndarray) -> np.ndarray:
-    """(N, 2) → (2N,) as ``[x0, y0, x1, y1, …]``."""
-    return np.asarray(contour, dtype=np.float64).reshape(-1)
+def normalise(contours: np.ndarray, normalisation: str, origin: np.ndarray) -> np.ndarray:
+    """Contours (K, N, 2) → vectors (K, 2N) ``[x0, y0, x1, y1, …]`` after normalisation."""
+    if normalisation == "corners":
+        n = contours.shape[1]
+        centre = 0.5 * (contours[:, 0] + contours[:, n // 2])
+        return (contours - centre[:, None, :]).reshape(contours.shape[0], -1)
+    return (contours - origin).reshape(contours.shape[0], -1)
 
 
 @dataclass(frozen=True)
@@ -58,7 +71,9 @@ class LipShapeModel:
     explained_variance_ratio : ndarray, shape (r,)
         Fraction of the total variance of every component of the fit (r >= n).
     origin : ndarray, shape (2,)
-        Subtracted from contour points before flattening (the ROI centre).
+        Added back on reconstruction; for ``"roi-centre"`` also what is subtracted.
+    normalisation : str
+        ``"corners"`` or ``"roi-centre"`` (see module docstring).
     meta : dict
         Provenance: ``n_frames``, ``calibration`` (the threshold calibration as a dict),
         ``source``, ``lipcap_version``.
@@ -69,7 +84,12 @@ class LipShapeModel:
     std: np.ndarray
     explained_variance_ratio: np.ndarray
     origin: np.ndarray
+    normalisation: str = "corners"
     meta: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.normalisation not in NORMALISATIONS:
+            raise InputArrayError(f"normalisation must be one of {NORMALISATIONS}, got {self.normalisation!r}")
 
     @property
     def n_points(self) -> int:
@@ -85,7 +105,7 @@ class LipShapeModel:
             raise InputArrayError(f"contour must have shape ({self.n_points}, 2) for this model, got {c.shape}")
         if not np.isfinite(c).all():
             raise InputArrayError("contour contains NaN or infinite coordinates")
-        return flatten_contour(c - self.origin)
+        return normalise(c[None], self.normalisation, self.origin)[0]
 
     def project(self, contour: np.ndarray) -> np.ndarray:
         """Coefficients α (n,) of one contour, in standard deviations.
@@ -104,8 +124,7 @@ class LipShapeModel:
             raise InputArrayError(f"contours must have shape (K, {self.n_points}, 2), got {c.shape}")
         if not np.isfinite(c).all():
             raise InputArrayError("contours contain NaN or infinite coordinates")
-        f = (c - self.origin).reshape(c.shape[0], -1)
-        return (f - self.mean) @ self.components.T / self.std
+        return (normalise(c, self.normalisation, self.origin) - self.mean) @ self.components.T / self.std
 
     def reconstruct(self, alpha: np.ndarray) -> np.ndarray:
         """Contour (N, 2) in input-frame pixels from coefficients α (n,) in standard deviations."""
@@ -126,7 +145,7 @@ class LipShapeModel:
         """Write the model as ``.npz``: arrays plus a JSON header with format and version."""
         header = {"format": FORMAT, "version": VERSION, "n_points": self.n_points,
                   "n_components": self.n_components, "units": "standard deviations of the fit data",
-                  "normalisation": {"kind": "roi-centre", "origin": self.origin.tolist(), "scale": 1.0},
+                  "normalisation": {"kind": self.normalisation, "origin": self.origin.tolist(), "scale": 1.0},
                   "lipcap_version": __version__, **self.meta}
         buf = io.BytesIO()
         np.savez(buf, header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
@@ -167,6 +186,9 @@ class LipShapeModel:
             raise FileFormatError(f"{path}: array shapes do not match the header (damaged file)")
         if not all(np.isfinite(a).all() for a in arrays.values()) or (std <= 0).any():
             raise FileFormatError(f"{path}: non-finite values or non-positive deviations (damaged file)")
+        kind = header.get("normalisation", {}).get("kind")
+        if kind not in NORMALISATIONS:
+            raise FileFormatError(f"{path}: unknown normalisation {kind!r}")
         meta = {k: header[k] for k in ("n_frames", "calibration", "source") if k in header}
         meta["lipcap_version"] = header.get("lipcap_version")
-        return cls(mean, comp, std, arrays["explained_variance_ratio"], arrays["origin"], meta)
+        return cls(mean, comp, std, arrays["explained_variance_ratio"], arrays["origin"], kind, meta)

@@ -59,6 +59,9 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--variance", type=float, default=0.95,
                    help="cumulative explained variance to reach when --components is not given")
     s.add_argument("--points", type=int, default=200, help="contour points N (default 200)")
+    s.add_argument("--normalisation", choices=["corners", "roi-centre"], default="corners",
+                   help="subtract the mouth corners' midpoint (default: rig slip does not count as "
+                   "shape) or the ROI centre")
     s.add_argument("--report", help="PNG report path (default: the model path with .png)")
     s.set_defaults(func=_run("lipcap.calibration.shape_cli", "main_shape"))
     m = csub.add_parser(

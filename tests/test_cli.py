@@ -91,5 +91,10 @@ def test_demo_on_the_bundled_recording(tmp_path, capsys):
     assert summary["lips_found"] == summary["frames"] == 120
     assert summary["contour_error_px"]["median"] <= 0.5
     assert summary["contour_error_px"]["p95"] <= 1.0
-    for name in ("overlay.mp4", "overlay.png", "contours.jsonl", "calib.json"):
+    # The dog's jaw coefficient follows the recording's true lip opening.
+    assert abs(summary["pearson_r_dog_jaw_vs_true_opening"]) >= 0.9
+    for name in ("overlay.mp4", "overlay.png", "coefficients.png", "lip_model.png", "contours.jsonl",
+                 "calib.json", "lip_model.npz", "mapping.json"):
         assert (tmp_path / name).stat().st_size > 0
+    lines = [json.loads(s) for s in (tmp_path / "contours.jsonl").read_text().splitlines()]
+    assert all(len(ln["coefficients"]) == 3 and len(ln["character"]) == 2 for ln in lines)

@@ -43,9 +43,15 @@ def test_variance_target_chooses_n(latent):
 
 def test_project_reconstruct(latent):
     contours, _, calib = latent
-    full = fit_shape_model(contours, calib, n_components=89)  # K - 1: every direction of the data
     c = contours[7]
+    full = fit_shape_model(contours, calib, n_components=89, normalisation="roi-centre")  # K - 1 directions
     np.testing.assert_allclose(full.reconstruct(full.project(c)), c, atol=1e-6)
+    # Corner normalisation reconstructs the shape about the fit frames' mean corner midpoint.
+    full = fit_shape_model(contours, calib, n_components=89)
+    mid = 0.5 * (c[0] + c[100])
+    np.testing.assert_allclose(full.reconstruct(full.project(c)), c - mid + full.origin, atol=1e-6)
+    # ... so a whole-mouth shift (rig slip) does not change the coefficients.
+    np.testing.assert_allclose(full.project(c + [3.0, -2.0]), full.project(c), atol=1e-9)
     three = fit_shape_model(contours, calib, n_components=3)
     a = three.project(c)
     np.testing.assert_allclose(three.project(three.reconstruct(a)), a, atol=1e-9)
