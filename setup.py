@@ -5,7 +5,7 @@
 """
 from setuptools import setup
 
-SUBPACKAGES = ["host", "calibration", "hil_sim", "firmware_pipeline", "puppet"]
+SUBPACKAGES = ["host", "calibration", "hil_sim", "firmware_pipeline", "puppet", "link"]
 
 setup(
     name="lipcap",

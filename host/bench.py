@@ -162,3 +162,26 @@ def main_bench_accuracy(args: argparse.Namespace) -> int:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=2)
     return 0
+
+
+def main_bench_link(args: argparse.Namespace) -> int:
+    """Encode+decode throughput and what fits common baud rates."""
+    from lipcap.link.codec import Decoder, coeffs, encode
+
+    rng = np.random.default_rng(0)
+    msgs = [coeffs(i % 65536, i * 66_667, rng.normal(size=2), rng.normal(size=3)) for i in range(args.messages)]
+    t0 = time.perf_counter()
+    frames = [encode(m) for m in msgs]
+    t_enc = time.perf_counter() - t0
+    stream = b"".join(frames)
+    dec = Decoder()
+    t0 = time.perf_counter()
+    n = sum(1 for _ in dec.feed(stream))
+    t_dec = time.perf_counter() - t0
+    size = len(stream) / len(frames)
+    print(f"lipcap bench link — {len(msgs)} COEFFS messages (2 character + 3 lip float32)")
+    print(f"  encode {len(msgs) / t_enc:,.0f} msg/s, decode {n / t_dec:,.0f} msg/s "
+          f"({len(stream) / t_dec / 1e6:.1f} MB/s), {size:.0f} bytes per frame on the wire")
+    for baud in (115200, 921600):
+        print(f"  {baud:>7} baud (8N1, {baud // 10} bytes/s): at most {baud / 10 / size:,.0f} messages/s")
+    return 0 if n == len(msgs) else 1

@@ -127,6 +127,11 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--lips", nargs="+", choices=["natural", "blue"], default=["natural", "blue"])
     a.add_argument("--json", help="also write the figures as JSON here")
     a.set_defaults(func=_run("lipcap.host.bench", "main_bench_accuracy"))
+    k = bsub.add_parser("link", help="serial codec throughput and message rates per baud rate",
+                        description="Encode and decode COEFFS messages; print throughput, bytes per "
+                        "frame and the highest message rate that fits 115200 and 921600 baud.")
+    k.add_argument("--messages", type=int, default=20000)
+    k.set_defaults(func=_run("lipcap.host.bench", "main_bench_link"))
 
 
 def _add_footage(sub: argparse._SubParsersAction) -> None:
@@ -147,6 +152,33 @@ def _add_footage(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--margin", type=int, default=16, help="ROI margin around the masks, px")
     e.add_argument("--cache", help="cache folder (default $LIPCAP_CACHE or ~/.cache/lipcap)")
     e.set_defaults(func=_run("lipcap.hil_sim.footage_cli", "main_evaluate"))
+
+
+def _add_link(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("link", help="the serial link: selftest, encode and decode captures",
+                       description="The serial link to the puppet display (docs/protocol.md).")
+    lsub = p.add_subparsers(dest="link_cmd", metavar="STEP", required=True)
+    t = lsub.add_parser("selftest", help="stream COEFFS over a virtual serial pair and report",
+                        description="Open a pty pair paced at the baud rate, stream COEFFS at the rate, "
+                        "and report frames sent/received/lost, CRC errors, one-way latency p50/p99 and "
+                        "bytes on the wire per frame.")
+    t.add_argument("--baud", type=int, default=115200)
+    t.add_argument("--rate", type=float, default=60.0, help="messages per second (default 60)")
+    t.add_argument("--seconds", type=float, default=3.0)
+    t.set_defaults(func=_run("lipcap.link.cli", "main_selftest"))
+    e = lsub.add_parser("encode", help="JSON lines (lipcap extract/run output) → wire bytes",
+                        description="One COEFFS message per line (the line's \"character\" vector, or "
+                        "\"coefficients\" where it has none); a line with \"found\": false becomes a "
+                        "no-lips STATUS. Sequence numbers count from 0.")
+    e.add_argument("input")
+    e.add_argument("--out", required=True)
+    e.set_defaults(func=_run("lipcap.link.cli", "main_encode"))
+    d = lsub.add_parser("decode", help="captured wire bytes → JSON lines, errors on stderr",
+                        description="Decode a captured byte stream: one JSON line per valid message "
+                        "(type, seq, timestamp, coefficients …) and a summary of errors on stderr.")
+    d.add_argument("input")
+    d.add_argument("--out", required=True)
+    d.set_defaults(func=_run("lipcap.link.cli", "main_decode"))
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
@@ -181,7 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"lipcap {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for add in (_add_demo, _add_extract, _add_calibrate, _add_synth, _add_bench, _add_footage):
+    for add in (_add_demo, _add_extract, _add_calibrate, _add_synth, _add_bench, _add_footage, _add_link):
         add(sub)
     return parser
 

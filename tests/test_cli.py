@@ -11,7 +11,9 @@ from lipcap.cli import build_parser, main
 from lipcap.hil_sim.recording import bundled_recording, open_recording
 
 COMMANDS = [[], ["demo"], ["extract"], ["calibrate"], ["calibrate", "thresholds"], ["synth"],
-            ["bench"], ["bench", "extract"], ["bench", "accuracy"], ["footage"], ["footage", "fetch"], ["footage", "evaluate"]]
+            ["bench"], ["bench", "extract"], ["bench", "accuracy"], ["footage"], ["footage", "fetch"], ["footage", "evaluate"],
+            ["bench", "link"], ["link"], ["link", "selftest"], ["link", "encode"], ["link", "decode"],
+            ["calibrate", "shape"], ["calibrate", "mapping"]]
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "lipcap")
@@ -98,3 +100,35 @@ def test_demo_on_the_bundled_recording(tmp_path, capsys):
         assert (tmp_path / name).stat().st_size > 0
     lines = [json.loads(s) for s in (tmp_path / "contours.jsonl").read_text().splitlines()]
     assert all(len(ln["coefficients"]) == 3 and len(ln["character"]) == 2 for ln in lines)
+
+
+def test_link_encode_decode_round_trip(tmp_path, capsys):
+    src = tmp_path / "in.jsonl"
+    src.write_text("\n".join(json.dumps(d) for d in [
+        {"frame": 0, "found": True, "coefficients": [0.5, 1.5, -2.0], "character": [0.25, -0.75]},
+        {"frame": 1, "found": False},
+        {"frame": 2, "found": True, "coefficients": [1.0, 2.0]},
+    ]) + "\n")
+    assert main(["link", "encode", str(src), "--out", str(tmp_path / "w.bin")]) == 0
+    data = (tmp_path / "w.bin").read_bytes()
+    # A corrupted byte in the middle frame: it is dropped and counted, the others decode.
+    bad = bytearray(data)
+    bad[len(data) // 2] ^= 0x10
+    (tmp_path / "bad.bin").write_bytes(bytes(bad))
+    assert main(["link", "decode", str(tmp_path / "w.bin"), "--out", str(tmp_path / "o.jsonl")]) == 0
+    out = [json.loads(s) for s in (tmp_path / "o.jsonl").read_text().splitlines()]
+    assert [o["type"] for o in out] == ["COEFFS", "STATUS", "COEFFS"]
+    assert [o["seq"] for o in out] == [0, 1, 2]
+    assert out[0]["coefficients"] == [0.25, -0.75] and out[0]["lip_coefficients"] == [0.5, 1.5, -2.0]
+    assert out[1]["status"] == "no lips" and out[2]["coefficients"] == [1.0, 2.0]
+    capsys.readouterr()
+    assert main(["link", "decode", str(tmp_path / "bad.bin"), "--out", str(tmp_path / "b.jsonl")]) == 0
+    err = capsys.readouterr().err
+    assert "decoded: 2 messages" in err and "0 CRC, 0 COBS, 0 length" not in err
+    assert len((tmp_path / "b.jsonl").read_text().splitlines()) == 2
+
+
+def test_link_selftest_command(capsys):
+    assert main(["link", "selftest", "--rate", "60", "--seconds", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "received 60, lost 0" in out and "39 bytes on the wire" in out

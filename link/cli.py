@@ -1,0 +1,109 @@
+"""``lipcap link``: selftest over a virtual serial pair, and encode/decode of captures."""
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lipcap.errors import ConfigError, FileFormatError
+
+from .codec import COEFFS, FLAG_FOUND, STATUS_NO_LIPS, Decoder, coeffs, encode, status
+from .transport import Receiver, Sender
+from .virtual_pair import VirtualSerialPair
+
+
+def now_us() -> int:
+    return time.monotonic_ns() // 1000
+
+
+def main_selftest(args: argparse.Namespace) -> int:
+    if args.rate <= 0 or args.seconds <= 0:
+        raise ConfigError("--rate and --seconds must be positive")
+    received: queue.Queue = queue.Queue()
+    n = int(round(args.rate * args.seconds))
+    with VirtualSerialPair(args.baud) as pair:
+        rx = Receiver(pair.b_path, lambda m, t: received.put((m, t)), baudrate=args.baud).start()
+        tx = Sender(pair.a_path, baudrate=args.baud).start()
+        if not (tx.connected.wait(5) and rx.connected.wait(5)):
+            raise ConfigError("could not open the virtual serial pair")
+        rng = np.random.default_rng(0)
+        period = 1.0 / args.rate
+        start = time.monotonic()
+        tick = threading.Event()
+        for i in range(n):
+            # Paced like a camera: wait for the next frame time (this is the workload, not sync).
+            delay = start + i * period - time.monotonic()
+            if delay > 0:
+                tick.wait(delay)
+            tx.send(coeffs(i % 0x10000, now_us(), rng.normal(size=2), rng.normal(size=3)))
+        tx.flush(5)
+        got = []
+        deadline = time.monotonic() + 2.0 + 10 * 40 * 10 / args.baud
+        while len(got) < n - tx.replaced and time.monotonic() < deadline:
+            try:
+                got.append(received.get(timeout=0.2))
+            except queue.Empty:
+                pass
+        tx.stop()
+        rx.stop()
+    stats = rx.decoder.stats
+    lat = np.array([(t / 1000 - m.timestamp_us) / 1000 for m, t in got]) if got else np.zeros(1)
+    per_frame = tx.bytes_sent / max(tx.sent, 1)
+    print(f"lipcap link selftest — pty pair at {args.baud} baud, COEFFS (2 character + 3 lip floats) "
+          f"at {args.rate:g} Hz for {args.seconds:g} s")
+    print(f"  sent {n}, written {tx.sent}, replaced before writing {tx.replaced}, received {len(got)}, "
+          f"lost {n - len(got)}")
+    print(f"  CRC errors {stats.crc_errors}, other drops {stats.dropped - stats.crc_errors}, "
+          f"sequence gaps {stats.seq_gaps}")
+    print(f"  one-way latency p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms; "
+          f"{per_frame:.0f} bytes on the wire per frame "
+          f"({100 * per_frame * 10 * args.rate / args.baud:.1f} % of the line)")
+    return 0 if len(got) == n else 1
+
+
+def _vector(line: dict) -> list[float] | None:
+    v = line.get("character", line.get("coefficients"))
+    return None if v is None else [float(x) for x in v]
+
+
+def main_encode(args: argparse.Namespace) -> int:
+    src = Path(args.input)
+    out = bytearray()
+    n = 0
+    for k, text in enumerate(src.read_text().splitlines(), 1):
+        if not text.strip():
+            continue
+        try:
+            line = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise FileFormatError(f"{src}:{k}: not a JSON line ({exc})") from None
+        ts = int(line.get("timestamp_us", line.get("frame", n)))
+        if not line.get("found", True):
+            out += encode(status(n % 0x10000, ts, STATUS_NO_LIPS))
+        else:
+            vec = _vector(line)
+            if vec is None:
+                raise FileFormatError(f"{src}:{k}: a found frame without \"character\" or \"coefficients\" "
+                                      "(run lipcap extract with --model)")
+            lip = [float(x) for x in line["coefficients"]] if "character" in line and "coefficients" in line else []
+            out += encode(coeffs(n % 0x10000, ts, vec, lip, FLAG_FOUND))
+        n += 1
+    Path(args.out).write_bytes(bytes(out))
+    print(f"encoded {n} messages, {len(out)} bytes → {args.out}", file=sys.stderr)
+    return 0
+
+
+def main_decode(args: argparse.Namespace) -> int:
+    data = Path(args.input).read_bytes()
+    dec = Decoder()
+    with open(args.out, "w") as fh:
+        for msg in dec.feed(data):
+            fh.write(json.dumps(msg.to_json()) + "\n")
+    print(f"decoded: {dec.stats.summary()}", file=sys.stderr)
+    return 0

@@ -1,0 +1,215 @@
+"""pyserial transport: ports chosen by URL, a sender that never blocks its caller, a
+reader thread, and both surviving unplug/replug.
+
+Ports are opened with :func:`serial.serial_for_url`, so ``/dev/ttyUSB0``, a pty
+path, ``loop://`` and ``socket://127.0.0.1:PORT`` are configuration, not code.
+
+When a port fails (cable pulled, device node gone, peer closed), the thread
+reports ``"lost"``, closes it, and reopens **the same URL** with exponential
+backoff (``"retry"`` events) until it works again (``"connected"``). Events go
+to an ``on_event(kind, detail)`` callback and to the ``lipcap.link`` logger.
+"""
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from typing import Callable
+
+import serial
+
+from .codec import COEFFS, Decoder, Message, encode
+
+log = logging.getLogger("lipcap.link")
+
+DEFAULT_BAUD = 115200
+EventCallback = Callable[[str, str], None]
+
+
+def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05,
+              write_timeout: float | None = 0.5) -> serial.SerialBase:
+    """Open a serial port by URL or path (raises :class:`serial.SerialException` when it cannot)."""
+    return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout, write_timeout=write_timeout,
+                                 do_not_open=False)
+
+
+class _Reconnecting:
+    """Open/close/backoff shared by the sender and the receiver."""
+
+    def __init__(self, url: str, baudrate: int, on_event: EventCallback | None,
+                 backoff: tuple[float, float], name: str) -> None:
+        self.url, self.baudrate = url, baudrate
+        self._on_event = on_event
+        self._backoff = backoff
+        self._stop = threading.Event()
+        self.connected = threading.Event()
+        self.lost = threading.Event()  # set on every loss, for callers that wait on it
+        self.reconnects = 0
+        self.port: serial.SerialBase | None = None
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def _event(self, kind: str, detail: str) -> None:
+        log.info("%s %s: %s", self._thread.name, kind, detail)
+        if self._on_event is not None:
+            self._on_event(kind, detail)
+
+    def start(self):
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout)
+        self._close()
+
+    def _close(self) -> None:
+        if self.port is not None:
+            try:
+                self.port.close()
+            except Exception:  # noqa: BLE001 - a dying port may fail to close; it is gone either way
+                pass
+            self.port = None
+        self.connected.clear()
+
+    def _connect(self) -> bool:
+        """Open the port, retrying with backoff; False when stopped first."""
+        delay, attempt = self._backoff[0], 0
+        while not self._stop.is_set():
+            try:
+                self.port = open_port(self.url, self.baudrate)
+                if attempt:
+                    self.reconnects += 1
+                self.connected.set()
+                self.lost.clear()
+                self._event("connected", self.url)
+                self._on_connect()
+                return True
+            except (serial.SerialException, OSError, ValueError) as exc:
+                attempt += 1
+                self._event("retry", f"{self.url}: {exc}; next try in {delay:.2f} s")
+                self._stop.wait(delay)
+                delay = min(delay * 2, self._backoff[1])
+        return False
+
+    def _lose(self, exc: BaseException) -> None:
+        self._close()
+        self.lost.set()
+        self._event("lost", f"{self.url}: {exc}")
+
+    def _on_connect(self) -> None:
+        pass
+
+    def _run(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+
+class Sender(_Reconnecting):
+    """Sends messages from a background thread; :meth:`send` never blocks.
+
+    Pose messages (COEFFS) are *latest wins*: a pose not yet written when a
+    newer one arrives is dropped (``replaced`` counts them), so a slow link
+    shows the newest pose instead of a growing backlog. Control messages
+    (HELLO, STATUS) queue in order and go first. ``hello`` (optional) builds
+    the HELLO sent after every (re)connect.
+    """
+
+    def __init__(self, url: str, baudrate: int = DEFAULT_BAUD, on_event: EventCallback | None = None,
+                 backoff: tuple[float, float] = (0.05, 2.0),
+                 hello: Callable[[], Message] | None = None) -> None:
+        super().__init__(url, baudrate, on_event, backoff, "lipcap-link-sender")
+        self._cond = threading.Condition()
+        self._pose: tuple[Message, bytes] | None = None
+        self._control: collections.deque[tuple[Message | None, bytes]] = collections.deque(maxlen=64)
+        self._hello = hello
+        self.sent = 0
+        self.replaced = 0
+        self.bytes_sent = 0
+        self.write_timeouts = 0
+        self.idle = threading.Event()
+        self.idle.set()
+
+    def send(self, msg: Message) -> None:
+        """Queue a message (encoding errors raise here, in the caller's thread)."""
+        frame = encode(msg)
+        with self._cond:
+            if msg.type == COEFFS:
+                if self._pose is not None:
+                    self.replaced += 1
+                self._pose = (msg, frame)
+            else:
+                self._control.append((msg, frame))
+            self.idle.clear()
+            self._cond.notify()
+
+    def _on_connect(self) -> None:
+        if self._hello is not None:
+            with self._cond:
+                self._control.appendleft((None, encode(self._hello())))
+                self._cond.notify()
+
+    def _next(self):
+        with self._cond:
+            while not self._control and self._pose is None:
+                self.idle.set()
+                if self._stop.is_set():
+                    return None
+                self._cond.wait(0.1)
+            if self._control:
+                return self._control.popleft()
+            item, self._pose = self._pose, None
+            return item
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if self.port is None and not self._connect():
+                return
+            item = self._next()
+            if item is None:
+                return
+            _, frame = item
+            try:
+                self.port.write(frame)
+                self.sent += 1
+                self.bytes_sent += len(frame)
+            except serial.SerialTimeoutException:
+                self.write_timeouts += 1  # the peer is not reading: drop this one, keep the port
+            except (serial.SerialException, OSError) as exc:
+                self._lose(exc)
+
+    def flush(self, timeout: float = 2.0) -> bool:
+        """Wait until everything queued has been written (or ``timeout``)."""
+        return self.idle.wait(timeout)
+
+
+class Receiver(_Reconnecting):
+    """Reads a port in a background thread and hands each valid message to ``on_message``.
+
+    ``on_message(msg, received_monotonic_ns)`` runs in the reader thread.
+    Decoding statistics are in :attr:`decoder` (``decoder.stats``).
+    """
+
+    def __init__(self, url: str, on_message: Callable[[Message, int], None],
+                 baudrate: int = DEFAULT_BAUD, on_event: EventCallback | None = None,
+                 backoff: tuple[float, float] = (0.05, 2.0)) -> None:
+        super().__init__(url, baudrate, on_event, backoff, "lipcap-link-receiver")
+        self._on_message = on_message
+        self.decoder = Decoder()
+
+    def _on_connect(self) -> None:
+        self.decoder.reset_sequence()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if self.port is None and not self._connect():
+                return
+            try:
+                chunk = self.port.read(max(1, self.port.in_waiting))
+            except (serial.SerialException, OSError, TypeError) as exc:
+                # TypeError: pyserial's loop/socket handlers after close
+                self._lose(exc)
+                continue
+            if chunk:
+                now = time.monotonic_ns()
+                for msg in self.decoder.feed(chunk):
+                    self._on_message(msg, now)

@@ -1,0 +1,168 @@
+"""The link over real ttys (a pty pair), loop:// and a loopback socket; unplug and replug."""
+import os
+import queue
+import socket
+import threading
+import time
+
+import pytest
+import serial
+
+from lipcap.link.codec import COEFFS, HELLO, coeffs, hello
+from lipcap.link.transport import Receiver, Sender, open_port
+from lipcap.link.virtual_pair import VirtualSerialPair
+
+pytestmark = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs POSIX ptys")
+
+
+def _drain(q, n, timeout):
+    got, deadline = [], time.monotonic() + timeout
+    while len(got) < n and time.monotonic() < deadline:
+        try:
+            got.append(q.get(timeout=0.1))
+        except queue.Empty:
+            pass
+    return got
+
+
+def _stream(tx, first, count, rate):
+    """Send at a camera-like rate (the workload's pacing, not test synchronisation)."""
+    tick = threading.Event()
+    start = time.monotonic()
+    for i in range(count):
+        delay = start + i / rate - time.monotonic()
+        if delay > 0:
+            tick.wait(delay)
+        tx.send(coeffs(first + i, time.monotonic_ns() // 1000, [0.01 * i, -1.0], [1.0, 2.0, 3.0]))
+
+
+def test_ends_are_real_ttys():
+    with VirtualSerialPair() as pair:
+        for path in (pair.a_path, pair.b_path):
+            fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
+            try:
+                assert os.isatty(fd)
+            finally:
+                os.close(fd)
+
+
+def test_60_hz_at_115200_baud_for_three_seconds_without_loss():
+    q = queue.Queue()
+    with VirtualSerialPair(115200) as pair:
+        rx = Receiver(pair.b_path, lambda m, t: q.put((m, t))).start()
+        tx = Sender(pair.a_path).start()
+        assert tx.connected.wait(5) and rx.connected.wait(5)
+        _stream(tx, 0, 180, 60.0)
+        got = _drain(q, 180, 5.0)
+        tx.stop()
+        rx.stop()
+    assert [m.seq for m, _ in got] == list(range(180))
+    assert rx.decoder.stats.dropped == 0 and rx.decoder.stats.seq_gaps == 0
+    assert tx.replaced == 0
+    latency_ms = sorted((t / 1e6 - m.timestamp_us / 1e3) for m, t in got)
+    # 39 bytes at 11 520 bytes/s take 3.4 ms on the wire: the pacing is real.
+    assert 3.0 < latency_ms[len(latency_ms) // 2] < 50.0
+
+
+def test_unplug_and_replug_resume_on_the_same_path():
+    q = queue.Queue()
+    events = []
+    with VirtualSerialPair(115200) as pair:
+        rx = Receiver(pair.b_path, lambda m, t: q.put(m), on_event=lambda k, d: events.append(("rx", k)),
+                      backoff=(0.02, 0.2)).start()
+        tx = Sender(pair.a_path, on_event=lambda k, d: events.append(("tx", k)), backoff=(0.02, 0.2),
+                    hello=lambda: hello(0, 0, b"dogdog01", 2, 3, 60.0)).start()
+        assert tx.connected.wait(5) and rx.connected.wait(5)
+        _stream(tx, 1, 30, 60.0)
+        before = _drain(q, 31, 5.0)
+        assert [m.seq for m in before if m.type == COEFFS] == list(range(1, 31))
+        pair.unplug()
+        assert rx.lost.wait(5)
+        tx.send(coeffs(100, 0, [0.0]))  # the sender finds out on its next write
+        assert tx.lost.wait(5)
+        # Sending never blocks while the cable is out: the newest pose replaces older ones.
+        t0 = time.monotonic()
+        for i in range(200):
+            tx.send(coeffs(101 + i, 0, [0.0]))
+        assert time.monotonic() - t0 < 0.5
+        pair.replug()
+        assert tx.connected.wait(5) and rx.connected.wait(5)
+        _stream(tx, 400, 30, 60.0)
+        after = _drain(q, 40, 5.0)
+        tx.stop()
+        rx.stop()
+    seqs = [m.seq for m in after if m.type == COEFFS]
+    assert seqs[-30:] == list(range(400, 430))
+    assert any(m.type == HELLO for m in after)  # HELLO again after the reconnect
+    assert tx.reconnects >= 1 and rx.reconnects >= 1
+    assert ("tx", "lost") in events and ("rx", "lost") in events and ("tx", "retry") in events
+
+
+def test_loop_url():
+    port = open_port("loop://", 115200)
+    try:
+        from lipcap.link.codec import Decoder, encode
+
+        port.write(encode(coeffs(3, 4, [1.5])))
+        (m,) = Decoder().feed(port.read(100))
+        assert m.seq == 3 and m.character == (1.5,)
+    finally:
+        port.close()
+
+
+def test_socket_url_on_loopback():
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    url = f"socket://127.0.0.1:{server.getsockname()[1]}"
+    q = queue.Queue()
+    accepted = {}
+
+    def accept():
+        conn, _ = server.accept()
+        accepted["conn"] = conn
+        conn.settimeout(0.2)
+        from lipcap.link.codec import Decoder
+
+        dec = Decoder()
+        while True:
+            try:
+                data = conn.recv(4096)
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            if not data:
+                return
+            for m in dec.feed(data):
+                q.put(m)
+
+    t = threading.Thread(target=accept, daemon=True)
+    t.start()
+    tx = Sender(url).start()
+    assert tx.connected.wait(5)
+    for i in range(10):
+        tx.send(coeffs(i, i, [float(i)]))
+        assert tx.flush(2)  # latest wins: wait for each so none is replaced
+    got = _drain(q, 10, 5.0)
+    tx.stop()
+    accepted["conn"].close()
+    server.close()
+    assert [m.seq for m in got] == list(range(10))
+
+
+def test_unopenable_url_is_reported_not_raised():
+    events = []
+    two = threading.Event()
+
+    def on_event(kind, detail):
+        events.append((kind, detail))
+        if len(events) >= 2:
+            two.set()
+
+    tx = Sender("/nonexistent/ttyUSB9", on_event=on_event, backoff=(0.01, 0.02)).start()
+    assert two.wait(5)
+    tx.stop()
+    assert events and events[0][0] == "retry" and "ttyUSB9" in events[0][1]
+    with pytest.raises(serial.SerialException):
+        open_port("/nonexistent/ttyUSB9")
