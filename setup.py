@@ -24,6 +24,7 @@ setup(
         "depthai==3.12.0",
         "pyserial==3.5",
         "moderngl==5.13.0",
+        "glfw>=2.6",
         "tqdm>=4.60",
         "matplotlib>=3.8",
     ],

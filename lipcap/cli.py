@@ -132,6 +132,12 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
                         "frame and the highest message rate that fits 115200 and 921600 baud.")
     k.add_argument("--messages", type=int, default=20000)
     k.set_defaults(func=_run("lipcap.host.bench", "main_bench_link"))
+    g = bsub.add_parser("display", help="puppet frames per second headless, and message-to-frame latency",
+                        description="Render the dog headless (EGL) at 640x480 and 1280x720 with readback; "
+                        "then stream COEFFS over a pty pair and time arrival → frame read back.")
+    g.add_argument("--frames", type=int, default=300)
+    g.add_argument("--messages", type=int, default=90)
+    g.set_defaults(func=_run("lipcap.puppet.bench", "main_bench_display"))
 
 
 def _add_footage(sub: argparse._SubParsersAction) -> None:
@@ -181,6 +187,45 @@ def _add_link(sub: argparse._SubParsersAction) -> None:
     d.set_defaults(func=_run("lipcap.link.cli", "main_decode"))
 
 
+def _add_puppet(sub: argparse._SubParsersAction) -> None:
+    d = sub.add_parser(
+        "display", help="the puppet display: read the link, animate the character",
+        description="Read the serial link, check HELLO against the character, animate on COEFFS, ease "
+        "to neutral and show 'no signal' after 0.5 s without messages. Windowed (glfw) by default; "
+        "--headless renders offscreen and writes frames to --out (a folder or an .mp4).")
+    d.add_argument("--link", required=True, help="serial URL or path: /dev/ttyUSB0, a pty, socket://127.0.0.1:PORT")
+    d.add_argument("--baud", type=int, default=115200)
+    d.add_argument("--character", help="character file (default: the bundled dog)")
+    d.add_argument("--fullscreen", action="store_true")
+    d.add_argument("--headless", action="store_true", help="render offscreen (EGL), no window")
+    d.add_argument("--out", help="with --headless: a folder for PNG frames, or FILE.mp4")
+    d.add_argument("--size", default="640x480", help="window or frame size WxH (default 640x480)")
+    d.add_argument("--fps", type=float, default=30.0, help="frames per second drawn (default 30)")
+    d.add_argument("--seconds", type=float, help="stop after this long (default: run until stopped)")
+    d.add_argument("--screenshot", help="windowed: save the 10th frame as a PNG (for checks)")
+    d.set_defaults(func=_run("lipcap.puppet.display_cli", "main_display"))
+    r = sub.add_parser(
+        "render", help="offline animation of the character from JSON lines",
+        description="Render each line's \"character\" coefficients (missing components are 0; a line "
+        "with \"found\": false shows the held/neutral pose as the display would). --out DIR writes "
+        "numbered PNGs, FILE.mp4 a video, frame-accurate to the lines' timestamps "
+        "(\"timestamp_us\", else the line index at --fps).")
+    r.add_argument("input", help="JSON lines (lipcap demo's contours.jsonl, lipcap run --out)")
+    r.add_argument("--out", required=True, help="FILE.mp4 or a folder")
+    r.add_argument("--size", default="640x480")
+    r.add_argument("--fps", type=float, default=15.0)
+    r.add_argument("--character", help="character file (default: the bundled dog)")
+    r.add_argument("--no-status", action="store_true", help="leave out the status line")
+    r.set_defaults(func=_run("lipcap.puppet.render_cli", "main_render"))
+    c = sub.add_parser("character", help="the puppet character", description="The puppet character.")
+    csub = c.add_subparsers(dest="character_cmd", metavar="STEP", required=True)
+    s = csub.add_parser("show", help="a picture of the character's key shapes",
+                        description="Render the character's key shapes side by side into a PNG.")
+    s.add_argument("--out", required=True, help="PNG to write")
+    s.add_argument("--character", help="character file (default: the bundled dog)")
+    s.set_defaults(func=_run("lipcap.puppet.render_cli", "main_show"))
+
+
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
@@ -213,7 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"lipcap {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for add in (_add_demo, _add_extract, _add_calibrate, _add_synth, _add_bench, _add_footage, _add_link):
+    for add in (_add_demo, _add_extract, _add_calibrate, _add_synth, _add_bench, _add_footage, _add_link,
+                _add_puppet):
         add(sub)
     return parser
 

@@ -13,7 +13,8 @@ from lipcap.hil_sim.recording import bundled_recording, open_recording
 COMMANDS = [[], ["demo"], ["extract"], ["calibrate"], ["calibrate", "thresholds"], ["synth"],
             ["bench"], ["bench", "extract"], ["bench", "accuracy"], ["footage"], ["footage", "fetch"], ["footage", "evaluate"],
             ["bench", "link"], ["link"], ["link", "selftest"], ["link", "encode"], ["link", "decode"],
-            ["calibrate", "shape"], ["calibrate", "mapping"]]
+            ["calibrate", "shape"], ["calibrate", "mapping"], ["bench", "display"], ["display"], ["render"],
+            ["character"], ["character", "show"]]
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "lipcap")

@@ -1,0 +1,85 @@
+"""``lipcap bench display``: headless frames per second, and message-to-frame latency."""
+from __future__ import annotations
+
+import argparse
+import queue
+import threading
+import time
+
+import numpy as np
+
+from .character import Character, default_character_path
+from .gl import Offscreen, headless_context
+from .scene import PuppetScene
+
+
+def main_bench_display(args: argparse.Namespace) -> int:
+    from lipcap.link.codec import FLAG_FOUND, coeffs
+    from lipcap.link.transport import Receiver, Sender
+    from lipcap.link.virtual_pair import VirtualSerialPair
+
+    from .pose import PoseFollower
+
+    dog = Character.load(default_character_path())
+    ctx = headless_context()
+    scene = PuppetScene(ctx, dog)
+    print(f"lipcap bench display — {ctx.info['GL_RENDERER']}, {dog.n_vertices} vertices, "
+          f"4x multisampling, readback included")
+    for size in ((640, 480), (1280, 720)):
+        target = Offscreen(ctx, size)
+        for _ in range(5):
+            target.use()
+            scene.draw(dog.neutral_coefficients, size)
+            target.read()
+        t0 = time.perf_counter()
+        for i in range(args.frames):
+            target.use()
+            scene.draw(dog.neutral_coefficients * np.cos(i / 7.0), size)
+            target.read()
+        fps = args.frames / (time.perf_counter() - t0)
+        target.release()
+        print(f"  {size[0]}x{size[1]}: {fps:6.1f} frames/s")
+
+    # Latency: a COEFFS message arrives on a pty (115200 baud) → the first frame read back that shows it.
+    size = (640, 480)
+    target = Offscreen(ctx, size)
+    arrivals: queue.Queue = queue.Queue()
+    lat = []
+    with VirtualSerialPair(115200) as pair:
+        rx = Receiver(pair.b_path, lambda m, t: arrivals.put((m, t))).start()
+        tx = Sender(pair.a_path).start()
+        tx.connected.wait(5)
+        rx.connected.wait(5)
+        follower = PoseFollower(dog)
+        stop = threading.Event()
+
+        def stream():
+            tick = threading.Event()
+            for i in range(args.messages):
+                tx.send(coeffs(i, 0, dog.key_coefficients("open")[:2] * (i % 2), (), FLAG_FOUND))
+                tick.wait(1 / 30)
+            stop.set()
+
+        threading.Thread(target=stream, daemon=True).start()
+        start = time.monotonic()
+        while not (stop.is_set() and arrivals.empty()):
+            pending = []
+            while True:
+                try:
+                    pending.append(arrivals.get_nowait())
+                except queue.Empty:
+                    break
+            for m, _ in pending:
+                follower.message(m, time.monotonic() - start)
+            target.use()
+            scene.draw(follower.update(time.monotonic() - start), size)
+            target.read()
+            done = time.monotonic_ns()
+            lat += [(done - t) / 1e6 for _, t in pending]
+        tx.stop()
+        rx.stop()
+    lat = np.asarray(lat)
+    print(f"  message arrival → frame shown (640x480, rendering as fast as it can): "
+          f"median {np.median(lat):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms over {lat.size} messages "
+          f"(plus ~3.4 ms on a 115200-baud wire)")
+    return 0

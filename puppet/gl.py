@@ -1,0 +1,72 @@
+"""The one place that creates OpenGL contexts and offscreen render targets.
+
+- :func:`headless_context`: an EGL standalone context (Mesa's llvmpipe
+  renders on the CPU where there is no GPU; no X server needed). The default
+  moderngl backend, GLX, would need a display.
+- :class:`Offscreen`: a multisampled framebuffer to draw into and a plain one
+  to resolve and read back; pixels are returned top row first (OpenGL reads
+  bottom-up).
+
+The scene never creates contexts itself: it draws into whatever framebuffer
+is bound, so the window, the offline renderer and the tests share it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from lipcap.errors import LipcapError
+
+
+class DisplayError(LipcapError):
+    """No OpenGL context could be made (missing libEGL/libGL, or no display for a window)."""
+
+
+def headless_context():
+    """A standalone OpenGL 3.3+ context over EGL.
+
+    Raises
+    ------
+    DisplayError
+        If EGL or a GL driver is missing (Debian: ``apt-get install libegl1 libgl1 libgl1-mesa-dri``).
+    """
+    import moderngl
+
+    try:
+        return moderngl.create_standalone_context(backend="egl", require=330)
+    except Exception as exc:  # moderngl raises plain Exception for a missing backend
+        raise DisplayError(f"no headless OpenGL context ({exc}); install libegl1, libgl1 and "
+                           "libgl1-mesa-dri") from exc
+
+
+class Offscreen:
+    """A render target of ``size`` = (width, height) in ``ctx``, 4× multisampled."""
+
+    def __init__(self, ctx, size: tuple[int, int], samples: int = 4) -> None:
+        w, h = size
+        if w < 16 or h < 16:
+            raise DisplayError(f"render size {w}x{h} is too small")
+        self.ctx, self.size = ctx, (int(w), int(h))
+        samples = min(samples, ctx.max_samples)
+        self._ms = ctx.framebuffer(color_attachments=[ctx.renderbuffer(self.size, 4, samples=samples)])
+        self._plain = ctx.framebuffer(color_attachments=[ctx.renderbuffer(self.size, 4)])
+
+    def use(self):
+        """Bind the multisampled framebuffer for drawing; returns it."""
+        self._ms.use()
+        return self._ms
+
+    def read(self) -> np.ndarray:
+        """The rendered image as (H, W, 3) uint8 RGB, top row first."""
+        self.ctx.copy_framebuffer(self._plain, self._ms)
+        data = self._plain.read(components=3, alignment=1)
+        img = np.frombuffer(data, np.uint8).reshape(self.size[1], self.size[0], 3)
+        return np.ascontiguousarray(img[::-1])
+
+    def release(self) -> None:
+        # Unbind first: moderngl rebinds "the current framebuffer" when it makes the next one,
+        # and rebinding a deleted one is GL_INVALID_OPERATION.
+        self.ctx.detect_framebuffer(0).use()
+        for fbo in (self._ms, self._plain):
+            for att in fbo.color_attachments:
+                att.release()
+            fbo.release()

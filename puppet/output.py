@@ -1,0 +1,56 @@
+"""Where rendered frames go: a video file (.mp4) or a folder of numbered PNGs."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from lipcap.errors import ConfigError
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"size must look like 640x480, got {text!r}") from None
+    if w < 16 or h < 16 or w > 7680 or h > 4320:
+        raise ConfigError(f"size {text!r} is out of range")
+    return w, h
+
+
+def draw_status(rgb: np.ndarray, text: str, error: bool = False) -> np.ndarray:
+    """The status line along the bottom of an RGB frame (returns a BGR copy for writing)."""
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    h, w = bgr.shape[:2]
+    cv2.rectangle(bgr, (0, h - 24), (w, h), (40, 40, 40) if not error else (20, 20, 150), -1)
+    cv2.putText(bgr, text, (8, h - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    return bgr
+
+
+class FrameSink:
+    """Writes BGR frames to ``out``: ``*.mp4`` → a video at ``fps``, anything else → a folder of PNGs."""
+
+    def __init__(self, out: str, fps: float, size: tuple[int, int]) -> None:
+        self.path = Path(out)
+        self.count = 0
+        self._writer = None
+        if self.path.suffix.lower() == ".mp4":
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+            if not self._writer.isOpened():
+                raise ConfigError(f"{self.path}: cannot write an mp4 video here")
+        else:
+            self.path.mkdir(parents=True, exist_ok=True)
+
+    def write(self, bgr: np.ndarray) -> None:
+        if self._writer is not None:
+            self._writer.write(bgr)
+        elif not cv2.imwrite(str(self.path / f"{self.count:06d}.png"), bgr):
+            raise ConfigError(f"{self.path}: cannot write PNG frames here")
+        self.count += 1
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None

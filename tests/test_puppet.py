@@ -1,0 +1,198 @@
+"""The puppet renderer, headless (EGL); pose following; a windowed run under Xvfb where available."""
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from lipcap.link.codec import FLAG_FOUND, STATUS, STATUS_NO_LIPS, Message, coeffs, hello
+from lipcap.puppet.character import Character, default_character_path
+from lipcap.puppet.gl import DisplayError, Offscreen, headless_context
+from lipcap.puppet.measure import mouth_opening_px
+from lipcap.puppet.pose import PoseFollower
+from lipcap.puppet.scene import PuppetScene
+
+REFERENCE = Path(__file__).parent / "data" / "dog_closed_160x120.png"
+
+
+@pytest.fixture(scope="module")
+def dog():
+    return Character.load(default_character_path())
+
+
+@pytest.fixture(scope="module")
+def gl(dog):
+    try:
+        ctx = headless_context()
+    except DisplayError as exc:
+        pytest.skip(f"no headless OpenGL here: {exc}")
+    scene = PuppetScene(ctx, dog)
+    yield ctx, scene
+    scene.release()
+    ctx.release()
+
+
+@pytest.fixture
+def render(gl):
+    ctx, scene = gl
+    assert ctx.error == "GL_NO_ERROR"
+
+    def draw(alpha, size=(320, 240)):
+        target = Offscreen(ctx, size)
+        target.use()
+        scene.draw(alpha, size)
+        img = target.read()
+        target.release()
+        return img
+
+    yield draw
+    assert ctx.error == "GL_NO_ERROR"
+
+
+def test_mouth_opens_monotonically_with_the_open_coefficient(dog, render):
+    closed, opened = dog.key_coefficients("closed"), dog.key_coefficients("open")
+    openings = [mouth_opening_px(render(closed + t * (opened - closed))) for t in np.linspace(0, 1, 9)]
+    assert openings[0] < 1.0  # closed: no cavity visible
+    assert all(b >= a - 0.5 for a, b in zip(openings, openings[1:])), openings
+    assert openings[-1] > 25 and openings[-1] > openings[4] > openings[1]
+
+
+def test_rendered_frame_matches_the_stored_reference(dog, render):
+    img = render(dog.key_coefficients("closed"), size=(160, 120))
+    if not REFERENCE.exists():  # first run writes it; a test run never passes without one
+        cv2.imwrite(str(REFERENCE), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        pytest.fail(f"wrote a new reference {REFERENCE}; check it and rerun")
+    ref = cv2.cvtColor(cv2.imread(str(REFERENCE)), cv2.COLOR_BGR2RGB)
+    diff = np.abs(img.astype(int) - ref.astype(int))
+    assert diff.mean() < 1.5 and np.percentile(diff, 99.5) < 40
+
+
+def test_gpu_blend_equals_the_character_model(dog, gl, render):
+    """The vertex shader's blend puts the chin where character.shape() says it is."""
+    _, scene = gl
+    size = (400, 400)
+    for name in ("open", "closed", "e"):
+        alpha = dog.key_coefficients(name)
+        img = render(alpha, size=size)
+        verts = dog.shape(alpha)
+        centre = np.abs(verts[:, 0]) < 0.02
+        sx, sy, ox, oy = scene._view(*size)
+        predicted_row = (1.0 - (verts[centre, 1].min() * sy + oy)) / 2.0 * size[1]
+        from lipcap.puppet.scene import BACKGROUND
+
+        column = img[:, size[0] // 2].astype(float)
+        not_bg = np.linalg.norm(column - np.asarray(BACKGROUND) * 255, axis=1) > 30
+        measured_row = np.flatnonzero(not_bg).max() + 0.5
+        assert abs(measured_row - predicted_row) < 1.5, (name, measured_row, predicted_row)
+
+
+def test_pose_follower_hold_ease_and_no_signal(dog):
+    f = PoseFollower(dog, hold_s=0.5, signal_timeout_s=0.5, ease_tau_s=0.1)
+    opened = dog.key_coefficients("open")
+    f.message(coeffs(1, 0, opened[:2], (), FLAG_FOUND), 0.0)
+    np.testing.assert_allclose(f.update(0.0)[:2], opened[:2])
+    f.message(Message(STATUS, 2, 0, 0, status=STATUS_NO_LIPS), 0.1)
+    np.testing.assert_allclose(f.update(0.3)[:2], opened[:2])  # held
+    assert f.status.state == "no lips"
+    pose = f.update(1.5)
+    assert np.linalg.norm(pose - f.neutral) < 0.01 * np.linalg.norm(opened - f.neutral)  # eased
+    f2 = PoseFollower(dog)
+    f2.message(coeffs(1, 0, opened[:2]), 0.0)
+    f2.update(2.0)
+    assert f2.status.state == "no signal" and "no signal" in f2.status.line()
+
+
+def test_hello_from_another_character_is_an_error(dog):
+    f = PoseFollower(dog)
+    f.message(hello(0, 0, b"\x00" * 8, 2, 3, 15.0), 0.0)
+    assert f.status.error and "ERROR" in f.status.line()
+    f.message(coeffs(1, 0, dog.key_coefficients("open")[:2]), 0.1)
+    np.testing.assert_allclose(f.update(0.1), f.neutral)  # not animated
+    good = bytes.fromhex(dog.identity())[:8]
+    f.message(hello(2, 0, good, 2, 3, 15.0), 0.2)
+    assert f.status.error is None
+
+
+def test_render_command_writes_frames(tmp_path, dog, gl):
+    import json
+
+    from lipcap.cli import main
+
+    opened = dog.key_coefficients("open")[:2].tolist()
+    # 10 lines/s: open for 1 s, no lips for 1 s, then a last pose.
+    lines = [{"frame": k, "found": True, "character": opened, "timestamp_us": k * 100_000} for k in range(10)]
+    lines += [{"frame": k, "found": False, "timestamp_us": k * 100_000} for k in range(10, 20)]
+    lines += [{"frame": 20, "found": True, "character": [0.6], "timestamp_us": 2_000_000}]
+    src = tmp_path / "c.jsonl"
+    src.write_text("\n".join(json.dumps(x) for x in lines))
+    assert main(["render", str(src), "--out", str(tmp_path / "png"), "--fps", "10", "--size", "160x120",
+                 "--no-status"]) == 0
+    frames = sorted((tmp_path / "png").glob("*.png"))
+    assert len(frames) == 21  # 2 s at 10 fps, both ends: frame-accurate to the timestamps
+
+    def opening(k):
+        return mouth_opening_px(cv2.cvtColor(cv2.imread(str(frames[k])), cv2.COLOR_BGR2RGB))
+
+    first = opening(0)
+    assert first > 10
+    assert opening(12) > 0.9 * first  # 0.3 s after the lips were lost: the pose is held
+    assert opening(19) < 0.3 * first  # 1.0 s after: eased towards the closed neutral pose
+
+
+@pytest.mark.skipif(shutil.which("Xvfb") is None, reason="Xvfb is not installed (apt-get install xvfb)")
+def test_windowed_display_under_xvfb(tmp_path):
+    display = ":97"
+    xvfb = subprocess.Popen(["Xvfb", display, "-screen", "0", "800x600x24", "-nolisten", "tcp"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        shot = tmp_path / "window.png"
+        env = {**os.environ, "DISPLAY": display}
+        out = subprocess.run([sys.executable, "-m", "lipcap.cli", "display", "--link", "loop://",
+                              "--seconds", "1.5", "--screenshot", str(shot)],
+                             env=env, capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        img = cv2.imread(str(shot))
+        assert img is not None and img.shape[:2] == (480, 640)
+        from lipcap.puppet.scene import BACKGROUND
+
+        bg = np.linalg.norm(img[..., ::-1].astype(float) - np.asarray(BACKGROUND) * 255, axis=2) < 20
+        assert 0.2 < bg.mean() < 0.8  # the character fills the middle of the window
+        assert img[-10:, :200].mean() < 120  # the status bar along the bottom
+    finally:
+        xvfb.terminate()
+        xvfb.wait(10)
+
+
+def test_headless_display_over_a_virtual_serial_pair(tmp_path, dog, gl):
+    """A display process reads a pty, checks HELLO, animates, and reports no signal after the stream stops."""
+    import threading
+
+    from lipcap.link.transport import Sender
+    from lipcap.link.virtual_pair import VirtualSerialPair
+
+    opened = dog.key_coefficients("open")[:2]
+    with VirtualSerialPair(115200) as pair:
+        proc = subprocess.Popen([sys.executable, "-m", "lipcap.cli", "display", "--headless", "--link",
+                                 pair.b_path, "--seconds", "4", "--fps", "10", "--size", "160x120",
+                                 "--out", str(tmp_path / "frames")],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        ident = bytes.fromhex(dog.identity())[:8]
+        tx = Sender(pair.a_path, hello=lambda: hello(0, 0, ident, 2, 3, 20.0)).start()
+        assert tx.connected.wait(5)
+        tick = threading.Event()
+        for i in range(40):  # 2 s at 20 Hz, then silence
+            tx.send(coeffs(i + 1, 0, opened, (), FLAG_FOUND))
+            tick.wait(0.05)
+        tx.stop()
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    frames = sorted((tmp_path / "frames").glob("*.png"))
+    assert 30 <= len(frames) <= 41
+    openings = [mouth_opening_px(cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB)[:-24]) for f in frames]
+    assert max(openings[5:20]) > 10  # animated while the stream ran
+    assert openings[-1] < 0.3 * max(openings)  # eased to neutral after it stopped
+    assert "no signal" in err and "ERROR" not in err
