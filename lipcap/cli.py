@@ -138,6 +138,11 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--frames", type=int, default=300)
     g.add_argument("--messages", type=int, default=90)
     g.set_defaults(func=_run("lipcap.puppet.bench", "main_bench_display"))
+    m = bsub.add_parser("sim", help="the simulated device's throughput and added latency",
+                        description="Replay generated 640x400 frames through the DepthAI graph "
+                        "(ImageManip on the host) to a 320x240 ROI; print frames/s and latency.")
+    m.add_argument("--frames", type=int, default=200)
+    m.set_defaults(func=_run("lipcap.hil_sim.bench", "main_bench_sim"))
 
 
 def _add_footage(sub: argparse._SubParsersAction) -> None:
@@ -226,6 +231,29 @@ def _add_puppet(sub: argparse._SubParsersAction) -> None:
     s.set_defaults(func=_run("lipcap.puppet.render_cli", "main_show"))
 
 
+def _add_device(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("pipeline", help="the DepthAI graph", description="The DepthAI graph.")
+    psub = p.add_subparsers(dest="pipeline_cmd", metavar="STEP", required=True)
+    s = psub.add_parser("show", help="print the graph built without a device (dry run)",
+                        description="Build the graph in dai.Pipeline(False) and print its nodes, links, "
+                        "crop and frame types. Never looks for a device.")
+    s.add_argument("--config", help="pipeline configuration JSON (default: built-in)")
+    s.set_defaults(func=_run("lipcap.firmware_pipeline.cli", "main_show"))
+    r = sub.add_parser(
+        "replay", help="write the frames as the simulated device delivers them",
+        description="Play a recording through the simulated device (the same DepthAI graph, ImageManip "
+        "on the host) and write each delivered frame as a PNG plus frames.jsonl (seq, timestamp, latency).")
+    r.add_argument("recording", help="recording folder, folder of images or video")
+    r.add_argument("--config", help="pipeline configuration JSON (default: no crop)")
+    r.add_argument("--out", required=True)
+    r.add_argument("--timing", choices=["fast", "recorded"], default="fast")
+    r.add_argument("--drop-every", type=int, default=0, help="fault: drop every k-th frame")
+    r.add_argument("--duplicate-every", type=int, default=0, help="fault: send every k-th frame twice")
+    r.add_argument("--jitter-ms", type=float, default=0.0, help="fault: timestamp jitter, ± ms")
+    r.add_argument("--light-sweep", type=float, default=0.0, help="fault: projector light sweep amplitude")
+    r.set_defaults(func=_run("lipcap.hil_sim.replay_cli", "main_replay"))
+
+
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
@@ -259,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"lipcap {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for add in (_add_demo, _add_extract, _add_calibrate, _add_synth, _add_bench, _add_footage, _add_link,
-                _add_puppet):
+                _add_puppet, _add_device):
         add(sub)
     return parser
 

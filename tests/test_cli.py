@@ -14,7 +14,8 @@ COMMANDS = [[], ["demo"], ["extract"], ["calibrate"], ["calibrate", "thresholds"
             ["bench"], ["bench", "extract"], ["bench", "accuracy"], ["footage"], ["footage", "fetch"], ["footage", "evaluate"],
             ["bench", "link"], ["link"], ["link", "selftest"], ["link", "encode"], ["link", "decode"],
             ["calibrate", "shape"], ["calibrate", "mapping"], ["bench", "display"], ["display"], ["render"],
-            ["character"], ["character", "show"]]
+            ["character"], ["character", "show"], ["pipeline"], ["pipeline", "show"], ["replay"],
+            ["bench", "sim"]]
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "lipcap")
@@ -133,3 +134,15 @@ def test_link_selftest_command(capsys):
     assert main(["link", "selftest", "--rate", "60", "--seconds", "1"]) == 0
     out = capsys.readouterr().out
     assert "received 60, lost 0" in out and "39 bytes on the wire" in out
+
+
+def test_pipeline_show_and_replay(tmp_path, capsys):
+    assert main(["pipeline", "show"]) == 0
+    out = capsys.readouterr().out
+    assert "ImageManip" in out and "crop x=160 y=80 320x240" in out and "BGR888i" in out
+    assert main(["replay", str(bundled_recording()), "--out", str(tmp_path), "--drop-every", "4"]) == 0
+    lines = [json.loads(s) for s in (tmp_path / "frames.jsonl").read_text().splitlines()]
+    assert len(lines) == 90 and all(ln["seq"] % 4 != 3 for ln in lines)
+    first = cv2.imread(str(tmp_path / lines[0]["file"]))
+    original = cv2.imread(str(bundled_recording() / "frames" / "000000.jpg"))
+    np.testing.assert_array_equal(first, original)

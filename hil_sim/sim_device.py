@@ -1,0 +1,236 @@
+"""The simulated device: a recording replayed through the same DepthAI graph as the OAK.
+
+A :class:`ReplayNode` (a ``dai.node.ThreadedHostNode``) plays a recording's
+frames as ``ImgFrame`` (BGR888i, sequence number = frame index, timestamp on
+``dai.Clock``) into :func:`lipcap.firmware_pipeline.graph.build_graph`, whose
+ImageManip runs on the host inside ``dai.Pipeline(False)``. No device is ever
+looked for.
+
+Timing: ``"recorded"`` paces frames at the recording's fps like a live camera;
+``"fast"`` sends them as fast as the graph takes them (tests, batch work).
+
+Fault injection (:class:`Faults`, each a named option): dropped frames,
+duplicated frames, timestamp jitter, a projector-light sweep (brightness and
+colour), a stall of T seconds, and a disconnect followed by a reconnect.
+
+A damaged frame is skipped and reported by name in :attr:`SimulatedDevice.errors`;
+the rest of the recording still plays.
+"""
+from __future__ import annotations
+
+import datetime
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lipcap.errors import ConfigError
+from lipcap.firmware_pipeline.config import PipelineConfig
+from lipcap.firmware_pipeline.dai_import import depthai
+from lipcap.firmware_pipeline.graph import build_graph
+from lipcap.host.frame_source import iter_frames
+
+from .recording import open_recording
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Named faults the simulated device injects (all off by default)."""
+
+    drop_every: int = 0  # drop every k-th frame (k >= 2)
+    duplicate_every: int = 0  # send every k-th frame twice
+    jitter_ms: float = 0.0  # uniform timestamp jitter, ± ms
+    light_sweep: float = 0.0  # projector light: gain 1 + a·sin, with a warm/cool colour swing
+    light_period_s: float = 4.0  # period of the sweep in recording time
+    stall_at: int = -1  # frame index before which the device stalls …
+    stall_s: float = 0.0  # … for this long
+    disconnect_at: int = -1  # frame index at which the device drops off …
+    reconnect_after_s: float = 0.0  # … and comes back after this long
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class DeviceFrame:
+    """A frame as the host receives it: ``image`` (H, W, 3) uint8 BGR (or (H, W) for GRAY8),
+    ``seq``, ``timestamp_s`` on the device/host steady clock, ``latency_s`` when read."""
+
+    image: np.ndarray
+    seq: int
+    timestamp_s: float
+    latency_s: float
+    frame_type: str
+
+
+def _lighting(img: np.ndarray, k: int, fps: float, f: Faults) -> np.ndarray:
+    phase = 2 * math.pi * (k / fps) / max(f.light_period_s, 1e-6)
+    gain = 1.0 + f.light_sweep * math.sin(phase)
+    warm = 0.5 * f.light_sweep * math.sin(phase + 1.0)
+    bgr_gain = np.array([gain * (1 - warm), gain, gain * (1 + warm)], np.float32)
+    return np.clip(img.astype(np.float32) * bgr_gain + 0.5, 0, 255).astype(np.uint8)
+
+
+class SimulatedDevice:
+    """Same contract as the OAK source: ``name``, ``frame_size``, ``fps``, ``online``,
+    ``start()``, ``get(timeout)``, ``stop()``.
+
+    Parameters
+    ----------
+    recording : path
+        A recording folder (``hil_sim/RECORDING.md``), a folder of images or a video.
+    config : PipelineConfig, optional
+        Default: no crop, the recording's own frame size.
+    timing : "recorded" or "fast"
+    faults : Faults
+    loop : bool
+        Start over at the end (a long HIL run).
+    """
+
+    def __init__(self, recording, config: PipelineConfig | None = None, timing: str = "fast",
+                 faults: Faults = Faults(), loop: bool = False) -> None:
+        if timing not in ("recorded", "fast"):
+            raise ConfigError(f"timing must be 'recorded' or 'fast', got {timing!r}")
+        path = Path(recording)
+        fps, frames_path = 15.0, path
+        if (path / "recording.json").is_file():
+            rec = open_recording(path)
+            fps, frames_path = rec.fps, rec.frames_dir
+        self._frames_path = frames_path
+        first = next(f for f in iter_frames(frames_path) if f.image is not None)
+        size = (first.image.shape[1], first.image.shape[0])
+        self.config = config or PipelineConfig.full_frame(size, fps)
+        if size != tuple(self.config.sensor_size):
+            raise ConfigError(f"the recording's frames are {size[0]}x{size[1]}, the pipeline's sensor size "
+                              f"is {self.config.sensor_size[0]}x{self.config.sensor_size[1]}")
+        self.name = f"sim:{path}"
+        self.fps = fps
+        self.frame_size = tuple(self.config.output_size)
+        self.timing, self.faults, self.loop = timing, faults, loop
+        self.errors: list[str] = []
+        self.events: list[tuple[float, str]] = []
+        self.finished = threading.Event()
+        self.online = threading.Event()
+        self._pipeline = None
+        self._queue = None
+        self._dai = depthai()
+
+    # --- the replay node -------------------------------------------------------------------
+    def _make_node(self, pipeline):
+        dai = self._dai
+        device = self
+
+        class ReplayNode(dai.node.ThreadedHostNode):
+            def __init__(self) -> None:
+                super().__init__()
+                self.out = self.createOutput()
+
+            def run(self) -> None:
+                device._play(self)
+
+        return pipeline.create(ReplayNode)
+
+    def _play(self, node) -> None:
+        dai, f = self._dai, self.faults
+        rng = np.random.default_rng(f.seed)
+        period = 1.0 / self.fps
+        start = time.monotonic()
+        sent = 0
+        stop = threading.Event()
+        self.online.set()
+        try:
+            while True:
+                for frame in iter_frames(self._frames_path):
+                    if not node.isRunning():
+                        return
+                    k = frame.index
+                    if frame.image is None:
+                        self.errors.append(f"frame {k} ({frame.name or 'video'}): {frame.error}")
+                        continue
+                    if k == f.stall_at and f.stall_s > 0:
+                        self.events.append((time.monotonic(), f"stall {f.stall_s:g} s"))
+                        stop.wait(f.stall_s)
+                        start += f.stall_s
+                    if k == f.disconnect_at:
+                        self.online.clear()
+                        self.events.append((time.monotonic(), "disconnected"))
+                        stop.wait(f.reconnect_after_s)
+                        start += f.reconnect_after_s
+                        self.online.set()
+                        self.events.append((time.monotonic(), "reconnected"))
+                    if self.timing == "recorded":
+                        delay = start + sent * period - time.monotonic()
+                        if delay > 0:
+                            stop.wait(delay)
+                    sent += 1
+                    if f.drop_every >= 2 and k % f.drop_every == f.drop_every - 1:
+                        continue
+                    img = _lighting(frame.image, k, self.fps, f) if f.light_sweep else frame.image
+                    copies = 2 if f.duplicate_every >= 2 and k % f.duplicate_every == 0 else 1
+                    for _ in range(copies):
+                        msg = dai.ImgFrame()
+                        msg.setCvFrame(np.ascontiguousarray(img), dai.ImgFrame.Type.BGR888i)
+                        msg.setSequenceNum(k)
+                        ts = dai.Clock.now()
+                        if f.jitter_ms:
+                            ts += datetime.timedelta(milliseconds=float(rng.uniform(-f.jitter_ms, f.jitter_ms)))
+                        msg.setTimestamp(ts)
+                        node.out.send(msg)
+                if not self.loop:
+                    return
+        finally:
+            self.finished.set()
+
+    # --- the source contract ---------------------------------------------------------------
+    def start(self) -> "SimulatedDevice":
+        dai = self._dai
+        self._pipeline = dai.Pipeline(False)
+        node = self._make_node(self._pipeline)
+        graph = build_graph(self._pipeline, node.out, self.config, run_on_host=True)
+        self._queue = graph.out.createOutputQueue(maxSize=8, blocking=True)
+        self._pipeline.start()
+        return self
+
+    @property
+    def pipeline(self) -> Any:
+        return self._pipeline
+
+    def get(self, timeout: float = 2.0) -> DeviceFrame | None:
+        """The next frame, or None when none came within ``timeout`` seconds or the
+        recording has ended (``finished`` is set) and every frame has been taken."""
+        deadline = time.monotonic() + timeout
+        msg = None
+        while msg is None:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            msg = self._queue.get(datetime.timedelta(seconds=min(left, 0.05)))
+            if msg is None and self.finished.is_set():
+                msg = self._queue.tryGet()  # the graph may still hold the last frames
+                if msg is None:
+                    # ImageManip may be converting the final frame: one last short wait.
+                    msg = self._queue.get(datetime.timedelta(seconds=0.05))
+                    if msg is None:
+                        return None
+        dai = self._dai
+        ts = msg.getTimestamp()
+        latency = (dai.Clock.now() - ts).total_seconds()
+        ftype = str(msg.getType()).split(".")[-1]
+        image = msg.getCvFrame() if ftype != "GRAY8" else msg.getFrame()
+        return DeviceFrame(image, msg.getSequenceNum(), ts.total_seconds(), latency, ftype)
+
+    def stop(self) -> None:
+        if self._pipeline is not None:
+            self._pipeline.stop()
+            self._pipeline.wait()
+            self._pipeline = None
+        if self.errors:
+            self.events.append((time.monotonic(), f"{len(self.errors)} damaged frame(s) skipped"))
+
+    def __enter__(self) -> "SimulatedDevice":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

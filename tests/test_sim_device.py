@@ -1,0 +1,163 @@
+"""The simulated device: the DepthAI graph in dai.Pipeline(False), ImageManip on the host.
+
+No test here creates a device or lists devices: only dai.Pipeline(False).
+"""
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from lipcap.errors import ConfigError, FileFormatError
+from lipcap.firmware_pipeline.config import CropRoi, PipelineConfig
+from lipcap.hil_sim.sim_device import Faults, SimulatedDevice
+
+N = 8
+
+
+@pytest.fixture(scope="module")
+def rec(tmp_path_factory):
+    """A folder of smooth 640x400 frames with a little texture (NV12 round trips stay close)."""
+    d = tmp_path_factory.mktemp("rec")
+    yy, xx = np.mgrid[0:400, 0:640].astype(np.float32)
+    for k in range(N):
+        img = np.stack([60 + 0.2 * xx, 80 + 0.3 * yy, 120 + 40 * np.sin((xx + 7 * k) / 40.0)], -1)
+        cv2.circle(img, (320 + 4 * k, 200), 50, (40, 60, 170), -1)
+        cv2.imwrite(str(d / f"{k:04d}.png"), np.clip(cv2.GaussianBlur(img, (0, 0), 1.5), 0, 255).astype(np.uint8))
+    return d
+
+
+def _frames(dev, n=N + 5, timeout=3.0):
+    out = []
+    while len(out) < n:
+        f = dev.get(timeout)
+        if f is None:
+            break
+        out.append(f)
+    return out
+
+
+def _config(x, y, w, h, ftype="BGR888i", out=None):
+    return PipelineConfig(sensor_size=(640, 400), roi=CropRoi(x, y, w, h), output_size=out or (w, h),
+                          frame_type=ftype)
+
+
+@pytest.mark.parametrize("roi", [(0, 0, 640, 400), (160, 80, 320, 240), (300, 120, 200, 160)])
+def test_bgr_and_rgb_crops_are_exact(rec, roi):
+    x, y, w, h = roi
+    originals = [cv2.imread(str(p)) for p in sorted(rec.glob("*.png"))]
+    for ftype in ("BGR888i", "RGB888i"):
+        with SimulatedDevice(rec, _config(x, y, w, h, ftype)) as dev:
+            frames = _frames(dev)
+        assert [f.seq for f in frames] == list(range(N))
+        for f in frames:
+            expect = originals[f.seq][y : y + h, x : x + w]
+            assert f.image.shape == expect.shape
+            np.testing.assert_array_equal(f.image, expect)  # getCvFrame gives BGR for both types
+            assert f.frame_type == ftype
+
+
+def test_gray_exact_and_nv12_close(rec):
+    originals = [cv2.imread(str(p)) for p in sorted(rec.glob("*.png"))]
+    with SimulatedDevice(rec, _config(160, 80, 320, 240, "GRAY8")) as dev:
+        frames = _frames(dev)
+    for f in frames:
+        expect = cv2.cvtColor(originals[f.seq][80:320, 160:480], cv2.COLOR_BGR2GRAY)
+        assert np.abs(f.image.astype(int) - expect).max() <= 1
+    with SimulatedDevice(rec, _config(160, 80, 320, 240, "NV12")) as dev:
+        frames = _frames(dev)
+    for f in frames:
+        expect = originals[f.seq][80:320, 160:480].astype(int)
+        diff = np.abs(f.image.astype(int) - expect)
+        assert diff.mean() < 3.0 and np.percentile(diff, 99) < 25  # 4:2:0 chroma round trip
+
+
+def test_resize_matches_opencv_area_resize_closely(rec):
+    originals = [cv2.imread(str(p)) for p in sorted(rec.glob("*.png"))]
+    with SimulatedDevice(rec, _config(0, 0, 640, 400, out=(320, 200))) as dev:
+        frames = _frames(dev)
+    for f in frames:
+        expect = cv2.resize(originals[f.seq], (320, 200), interpolation=cv2.INTER_AREA).astype(int)
+        assert np.abs(f.image.astype(int) - expect).mean() < 2.0
+
+
+def test_sequence_and_timestamps_and_latency(rec):
+    with SimulatedDevice(rec, timing="recorded") as dev:
+        frames = _frames(dev)
+    assert [f.seq for f in frames] == list(range(N))
+    ts = np.array([f.timestamp_s for f in frames])
+    assert np.all(np.diff(ts) > 0)
+    assert abs(np.median(np.diff(ts)) - 1 / 15) < 0.02  # paced like a 15 fps camera
+    assert all(0 <= f.latency_s < 1.0 for f in frames)
+
+
+def test_faults_have_their_documented_effect(rec):
+    with SimulatedDevice(rec, faults=Faults(drop_every=3)) as dev:
+        assert [f.seq for f in _frames(dev)] == [0, 1, 3, 4, 6, 7]
+    with SimulatedDevice(rec, faults=Faults(duplicate_every=4)) as dev:
+        assert [f.seq for f in _frames(dev)] == [0, 0, 1, 2, 3, 4, 4, 5, 6, 7]
+    with SimulatedDevice(rec, timing="recorded", faults=Faults(jitter_ms=20.0, seed=3)) as dev:
+        ts = np.array([f.timestamp_s for f in _frames(dev)])
+    steps = np.diff(ts)
+    assert steps.std() > 0.005  # jittered, while unjittered steps are within ~1 ms
+    with SimulatedDevice(rec, faults=Faults(light_sweep=0.3, light_period_s=N / 15.0)) as dev:
+        means = [f.image.mean() for f in _frames(dev)]
+    assert max(means) - min(means) > 20
+    with SimulatedDevice(rec, faults=Faults(stall_at=4, stall_s=0.6)) as dev:
+        frames = _frames(dev)
+    gaps = np.diff([f.timestamp_s for f in frames])
+    assert gaps.max() > 0.55 and int(np.argmax(gaps)) == 3
+    with SimulatedDevice(rec, faults=Faults(disconnect_at=2, reconnect_after_s=0.3)) as dev:
+        frames = _frames(dev)
+        kinds = [e for _, e in dev.events]
+    assert [f.seq for f in frames] == list(range(N))
+    assert kinds[:2] == ["disconnected", "reconnected"]
+
+
+def test_damaged_frame_is_skipped_and_named(rec, tmp_path):
+    import shutil
+
+    d = tmp_path / "damaged"
+    shutil.copytree(rec, d)
+    (d / "0005.png").write_bytes(b"\x89PNG truncated")
+    with SimulatedDevice(d) as dev:
+        seqs = [f.seq for f in _frames(dev)]
+        errors = list(dev.errors)
+    assert seqs == [0, 1, 2, 3, 4, 6, 7]
+    assert len(errors) == 1 and "0005.png" in errors[0]
+
+
+def test_a_dead_node_fails_fast_instead_of_hanging(rec, monkeypatch):
+    def die(self, node):  # the node's thread ends without a frame and without saying so
+        return
+
+    monkeypatch.setattr(SimulatedDevice, "_play", die)
+    t0 = time.monotonic()
+    with SimulatedDevice(rec) as dev:
+        assert dev.get(timeout=2.0) is None
+    assert time.monotonic() - t0 < 5.0
+
+
+@pytest.mark.parametrize("kwargs,msg", [
+    (dict(roi=CropRoi(500, 0, 320, 240)), "outside"), (dict(roi=CropRoi(0, 0, 321, 240)), "even"),
+    (dict(output_size=(0, 240)), "positive"), (dict(frame_type="BGR888p"), "planar"),
+    (dict(frame_type="HSV"), "frame_type"), (dict(camera_socket="CAM_Z"), "camera_socket"),
+])
+def test_config_validation(kwargs, msg):
+    with pytest.raises(ValueError, match=msg):
+        PipelineConfig(**kwargs)
+
+
+def test_config_file_round_trip_and_errors(tmp_path, rec):
+    p = tmp_path / "pipe.json"
+    cfg = _config(160, 80, 320, 240, "NV12")
+    cfg.save(p)
+    assert PipelineConfig.load(p) == cfg
+    p.write_text(p.read_text().replace('"fps"', '"fsp"'))
+    with pytest.raises(ConfigError, match="fsp"):
+        PipelineConfig.load(p)
+    p.write_text('{"format": "lipcap.pipeline", "version": 9}')
+    with pytest.raises(FileFormatError, match="version 9"):
+        PipelineConfig.load(p)
+    with pytest.raises(ConfigError, match="sensor size"):
+        SimulatedDevice(rec, PipelineConfig.full_frame((320, 240), 15.0))  # the frames are 640x400
