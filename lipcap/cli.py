@@ -252,6 +252,15 @@ def _add_device(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--jitter-ms", type=float, default=0.0, help="fault: timestamp jitter, ± ms")
     r.add_argument("--light-sweep", type=float, default=0.0, help="fault: projector light sweep amplitude")
     r.set_defaults(func=_run("lipcap.hil_sim.replay_cli", "main_replay"))
+    c = sub.add_parser(
+        "record", help="write a recording from the simulated device or an OAK",
+        description="Record whole frames (no crop) from --source sim:REC or oak[:ID] into a recording "
+        "folder (hil_sim/RECORDING.md). Only --source oak looks for hardware.")
+    c.add_argument("--source", required=True, help="sim:RECORDING, oak, or oak:<device id or IP>")
+    c.add_argument("--out", required=True)
+    c.add_argument("--seconds", type=float, help="stop after this long (sim: paced like a camera)")
+    c.add_argument("--config", help="oak: pipeline configuration JSON for the sensor size and fps")
+    c.set_defaults(func=_run("lipcap.hil_sim.record_cli", "main_record"))
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:

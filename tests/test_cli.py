@@ -15,7 +15,7 @@ COMMANDS = [[], ["demo"], ["extract"], ["calibrate"], ["calibrate", "thresholds"
             ["bench", "link"], ["link"], ["link", "selftest"], ["link", "encode"], ["link", "decode"],
             ["calibrate", "shape"], ["calibrate", "mapping"], ["bench", "display"], ["display"], ["render"],
             ["character"], ["character", "show"], ["pipeline"], ["pipeline", "show"], ["replay"],
-            ["bench", "sim"]]
+            ["bench", "sim"], ["record"]]
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "lipcap")
@@ -146,3 +146,11 @@ def test_pipeline_show_and_replay(tmp_path, capsys):
     first = cv2.imread(str(tmp_path / lines[0]["file"]))
     original = cv2.imread(str(bundled_recording() / "frames" / "000000.jpg"))
     np.testing.assert_array_equal(first, original)
+
+
+def test_record_from_the_simulated_device(tmp_path):
+    assert main(["record", "--source", f"sim:{bundled_recording()}", "--out", str(tmp_path)]) == 0
+    rec = open_recording(tmp_path)
+    assert rec.meta["frame_size"] == [320, 240] and rec.meta["source"].startswith("sim:")
+    assert len(list((tmp_path / "frames").glob("*.png"))) == 120
+    assert main(["record", "--source", "usb:0", "--out", str(tmp_path / "x")]) == 2
