@@ -32,7 +32,6 @@ import numpy as np
 from lipcap.errors import DatasetError
 from lipcap.host.calib import LipCalibration, Roi
 from lipcap.host.hsi import bgr_to_hsi
-from lipcap.host.regions import keep_lip_regions
 from lipcap.host.threshold import HSIThresholds, lip_mask
 
 HUE_BINS = 180  # 2° each

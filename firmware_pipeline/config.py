@@ -19,7 +19,6 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from lipcap.errors import ConfigError
 from lipcap.typedconfig import from_dict, to_dict
 from lipcap.versioned_json import read_versioned
 

@@ -19,13 +19,12 @@ import json
 import math
 import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Optional
 
 from lipcap import __version__
 from lipcap.errors import ConfigError, FileFormatError
 from lipcap.typedconfig import from_dict, to_dict
-from lipcap.versioned_json import read_versioned
+from lipcap.versioned_json import atomic_write, read_versioned
 
 from .threshold import HSIThresholds
 
@@ -90,11 +89,7 @@ class LipCalibration:
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the calibration as JSON (atomically: a crash leaves the old file)."""
-        data = to_dict(self)
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(data, indent=2) + "\n")
-        os.replace(tmp, path)
+        atomic_write(path, json.dumps(to_dict(self), indent=2) + "\n")
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "LipCalibration":

@@ -29,18 +29,15 @@ refits of similar data give comparable coefficients.
 from __future__ import annotations
 
 import hashlib
-import io
-import json
-import zipfile
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from lipcap import __version__
 from lipcap.errors import FileFormatError, InputArrayError
+from lipcap.versioned_json import read_versioned_npz, write_versioned_npz
 
 NORMALISATIONS = ("corners", "roi-centre")
 FORMAT = "lipcap.lip-shape-model"
@@ -147,14 +144,9 @@ class LipShapeModel:
                   "n_components": self.n_components, "units": "standard deviations of the fit data",
                   "normalisation": {"kind": self.normalisation, "origin": self.origin.tolist(), "scale": 1.0},
                   "lipcap_version": __version__, **self.meta}
-        buf = io.BytesIO()
-        np.savez(buf, header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
-                 mean=self.mean, components=self.components, std=self.std,
-                 explained_variance_ratio=self.explained_variance_ratio, origin=self.origin)
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_bytes(buf.getvalue())
-        os.replace(tmp, path)
+        write_versioned_npz(path, header, {
+            "mean": self.mean, "components": self.components, "std": self.std,
+            "explained_variance_ratio": self.explained_variance_ratio, "origin": self.origin})
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "LipShapeModel":
@@ -165,21 +157,9 @@ class LipShapeModel:
         FileFormatError
             If the file is missing, damaged, of another format or version, or inconsistent.
         """
-        path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                header = json.loads(bytes(z["header"]).decode())
-                arrays = {k: np.array(z[k]) for k in
-                          ("mean", "components", "std", "explained_variance_ratio", "origin")}
-        except FileNotFoundError:
-            raise FileFormatError(f"{path}: lip model file not found") from None
-        except (OSError, ValueError, KeyError, UnicodeDecodeError, json.JSONDecodeError, zipfile.BadZipFile) as exc:
-            raise FileFormatError(f"{path}: not a readable lipcap lip model ({exc})") from None
-        if header.get("format") != FORMAT:
-            raise FileFormatError(f"{path}: not a lipcap lip model (format {header.get('format')!r})")
-        if header.get("version") != VERSION:
-            raise FileFormatError(f"{path}: lip model version {header.get('version')!r} is not supported "
-                                  f"(this lipcap reads version {VERSION}); re-run 'lipcap calibrate shape'")
+        header, arrays = read_versioned_npz(
+            path, FORMAT, VERSION, ("mean", "components", "std", "explained_variance_ratio", "origin"),
+            "lip model", fix="re-run 'lipcap calibrate shape'")
         mean, comp, std = arrays["mean"], arrays["components"], arrays["std"]
         n, n2 = int(header.get("n_components", -1)), 2 * int(header.get("n_points", -1))
         if mean.shape != (n2,) or comp.shape != (n, n2) or std.shape != (n,) or arrays["origin"].shape != (2,):

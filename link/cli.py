@@ -13,7 +13,7 @@ import numpy as np
 
 from lipcap.errors import ConfigError, FileFormatError
 
-from .codec import COEFFS, FLAG_FOUND, STATUS_NO_LIPS, Decoder, coeffs, encode, status
+from .codec import FLAG_FOUND, STATUS_NO_LIPS, Decoder, coeffs, encode, status
 from .transport import Receiver, Sender
 from .virtual_pair import VirtualSerialPair
 

@@ -45,3 +45,55 @@ def read_versioned(path: str | os.PathLike, fmt: str, version: int, what: str, f
         raise FileFormatError(f"{path}: {what} version {data.get('version')!r} is not supported "
                               f"(this lipcap reads version {version})" + (f"; {fix}" if fix else ""))
     return data
+
+
+def atomic_write(path: str | os.PathLike, data: bytes | str) -> None:
+    """Write a file so that a crash leaves either the old file or the new one, never half."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data.encode() if isinstance(data, str) else data)
+    os.replace(tmp, path)
+
+
+def write_versioned_npz(path: str | os.PathLike, header: dict[str, Any], arrays: dict[str, Any],
+                        compressed: bool = False) -> None:
+    """Arrays plus a JSON header (with ``format`` and ``version``) in one ``.npz``, atomically."""
+    import io
+
+    import numpy as np
+
+    buf = io.BytesIO()
+    save = np.savez_compressed if compressed else np.savez
+    save(buf, header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8), **arrays)
+    atomic_write(path, buf.getvalue())
+
+
+def read_versioned_npz(path: str | os.PathLike, fmt: str, version: int, names: tuple[str, ...],
+                       what: str, fix: str = "") -> tuple[dict[str, Any], dict[str, Any]]:
+    """The header and the named arrays of a file from :func:`write_versioned_npz`, checked
+    to be ``fmt`` at ``version``.
+
+    Raises
+    ------
+    FileFormatError
+        If the file is missing, not a readable npz, lacks an array, or is of another format or version.
+    """
+    import zipfile
+
+    import numpy as np
+
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            header = json.loads(bytes(z["header"]).decode())
+            arrays = {k: np.array(z[k]) for k in names}
+    except FileNotFoundError:
+        raise FileFormatError(f"{path}: {what} not found") from None
+    except (OSError, ValueError, KeyError, UnicodeDecodeError, json.JSONDecodeError, zipfile.BadZipFile) as exc:
+        raise FileFormatError(f"{path}: not a readable lipcap {what} ({exc})") from None
+    if not isinstance(header, dict) or header.get("format") != fmt:
+        raise FileFormatError(f"{path}: not a lipcap {what} (format {header.get('format')!r})")
+    if header.get("version") != version:
+        raise FileFormatError(f"{path}: {what} version {header.get('version')!r} is not supported "
+                              f"(this lipcap reads version {version})" + (f"; {fix}" if fix else ""))
+    return header, arrays

@@ -15,9 +15,6 @@ Any shape is ``f_cg = mean + components.T @ (std * α_cg)``.
 from __future__ import annotations
 
 import hashlib
-import io
-import json
-import zipfile
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +24,7 @@ import numpy as np
 
 from lipcap.errors import FileFormatError, InputArrayError
 from lipcap.pca import pca_fit
+from lipcap.versioned_json import read_versioned_npz, write_versioned_npz
 
 FORMAT = "lipcap.character"
 VERSION = 1
@@ -107,13 +105,10 @@ class Character:
         header = {"format": FORMAT, "version": VERSION, "name": self.name,
                   "key_names": list(self.key_names), "neutral": self.neutral,
                   "units": "coefficients in standard deviations of the key shapes", **self.meta}
-        buf = io.BytesIO()
-        np.savez_compressed(buf, header=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
-                            triangles=self.triangles, colours=self.colours, keys=self.keys,
-                            mean=self.mean, components=self.components, std=self.std,
-                            coefficients=self.coefficients,
-                            explained_variance_ratio=self.explained_variance_ratio)
-        Path(path).write_bytes(buf.getvalue())
+        write_versioned_npz(path, header, {
+            "triangles": self.triangles, "colours": self.colours, "keys": self.keys, "mean": self.mean,
+            "components": self.components, "std": self.std, "coefficients": self.coefficients,
+            "explained_variance_ratio": self.explained_variance_ratio}, compressed=True)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Character":
@@ -127,19 +122,7 @@ class Character:
         path = Path(path)
         names = ("triangles", "colours", "keys", "mean", "components", "std", "coefficients",
                  "explained_variance_ratio")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                header = json.loads(bytes(z["header"]).decode())
-                arr = {k: np.array(z[k]) for k in names}
-        except FileNotFoundError:
-            raise FileFormatError(f"{path}: character file not found") from None
-        except (OSError, ValueError, KeyError, UnicodeDecodeError, json.JSONDecodeError, zipfile.BadZipFile) as exc:
-            raise FileFormatError(f"{path}: not a readable lipcap character ({exc})") from None
-        if header.get("format") != FORMAT:
-            raise FileFormatError(f"{path}: not a lipcap character (format {header.get('format')!r})")
-        if header.get("version") != VERSION:
-            raise FileFormatError(f"{path}: character version {header.get('version')!r} is not supported "
-                                  f"(this lipcap reads version {VERSION})")
+        header, arr = read_versioned_npz(path, FORMAT, VERSION, names, "character")
         k, v = arr["keys"].shape[0], arr["keys"].shape[1]
         n = arr["components"].shape[0]
         ok = (arr["colours"].shape == (v, 3) and arr["mean"].shape == (2 * v,)

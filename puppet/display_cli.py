@@ -15,7 +15,6 @@ import sys
 import threading
 import time
 
-import cv2
 
 from lipcap.link.transport import Receiver
 
