@@ -89,6 +89,40 @@ def _plot_coefficients(path, alphas, characters, opening, found_idx):
     plt.close(fig)
 
 
+def _side_by_side(out, rec, results, by_index, characters, character, truth) -> str:
+    """Write side_by_side.mp4 (the frame with its contour | the dog); a reason when it cannot."""
+    if characters is None:
+        return "no mapping (the recording has no key frames)"
+    from lipcap.puppet.gl import DisplayError, Offscreen, headless_context
+    from lipcap.puppet.scene import PuppetScene
+
+    try:
+        ctx = headless_context()
+    except DisplayError as exc:
+        return str(exc)
+    scene = PuppetScene(ctx, character)
+    writer = None
+    pose = character.neutral_coefficients
+    for frame, res in results:
+        if res is None:
+            continue
+        k = by_index.get(frame.index)
+        if k is not None:
+            pose = characters[k]
+        left = overlay(frame.image, res.contour, truth.get(frame.name), scale=2, label=f"frame {frame.index}")
+        size = (left.shape[1], left.shape[0])
+        if writer is None:
+            target = Offscreen(ctx, size)
+            writer = cv2.VideoWriter(str(out / "side_by_side.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
+                                     rec.fps, (2 * size[0], size[1]))
+        target.use()
+        scene.draw(pose, size)
+        writer.write(np.hstack([left, cv2.cvtColor(target.read(), cv2.COLOR_RGB2BGR)]))
+    if writer is not None:
+        writer.release()
+    return "side_by_side.mp4"
+
+
 def main_demo(args: argparse.Namespace) -> int:
     rec = open_recording(args.recording or bundled_recording())
     out = Path(args.out)
@@ -164,6 +198,7 @@ def main_demo(args: argparse.Namespace) -> int:
                 line["character"] = [round(float(v), 5) for v in characters[k]]
             fh.write(json.dumps(line) + "\n")
     _plot_coefficients(out / "coefficients.png", alphas, characters, opening, found_idx)
+    puppet_note = _side_by_side(out, rec, results, by_index, characters, character, truth)
     r_open = None
     if characters is not None and np.isfinite(opening).all():
         r_open = float(np.corrcoef(characters[:, 0], opening[found_idx])[0, 1])
@@ -185,7 +220,9 @@ def main_demo(args: argparse.Namespace) -> int:
         "pearson_r_dog_jaw_vs_true_opening": None if r_open is None else round(r_open, 4),
         "host_ms_per_frame": {"median": round(float(np.median(t)), 3) if t.size else None,
                               "p99": round(float(np.percentile(t, 99)), 3) if t.size else None},
-        "stage": "host side only: the DepthAI graph, serial link and puppet display are not built yet",
+        "puppet_video": puppet_note,
+        "stage": "offline: frames are read from files and the puppet is rendered from the mapped "
+                 "coefficients; the live chain through the simulated device and a pty is not joined yet",
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"frames {summary['frames']}, lips found in {len(found)}; contour error on {e.size} held-out "
@@ -195,6 +232,7 @@ def main_demo(args: argparse.Namespace) -> int:
     if r_open is not None:
         print(f"lip model explains {', '.join(f'{100 * v:.1f} %' for v in summary['lip_model_explained_variance'])}; "
               f"the dog's first coefficient follows the true lip opening with Pearson r = {r_open:.3f}")
-    print(f"wrote {out}/overlay.mp4, overlay.png, coefficients.png, lip_model.png, contours.jsonl, "
-          "calib.json, lip_model.npz, mapping.json, summary.json")
+    print(f"wrote {out}/side_by_side.mp4, overlay.mp4, overlay.png, coefficients.png, lip_model.png, "
+          "contours.jsonl, calib.json, lip_model.npz, mapping.json, summary.json"
+          if puppet_note == "side_by_side.mp4" else f"puppet video skipped: {puppet_note}")
     return 0

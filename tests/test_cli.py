@@ -97,7 +97,8 @@ def test_demo_on_the_bundled_recording(tmp_path, capsys):
     assert summary["contour_error_px"]["p95"] <= 1.0
     # The dog's jaw coefficient follows the recording's true lip opening.
     assert abs(summary["pearson_r_dog_jaw_vs_true_opening"]) >= 0.9
-    for name in ("overlay.mp4", "overlay.png", "coefficients.png", "lip_model.png", "contours.jsonl",
+    for name in ("side_by_side.mp4", "overlay.mp4", "overlay.png", "coefficients.png", "lip_model.png",
+                 "contours.jsonl",
                  "calib.json", "lip_model.npz", "mapping.json"):
         assert (tmp_path / name).stat().st_size > 0
     lines = [json.loads(s) for s in (tmp_path / "contours.jsonl").read_text().splitlines()]
