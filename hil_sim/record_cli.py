@@ -20,6 +20,14 @@ from .sim_device import SimulatedDevice
 def main_record(args: argparse.Namespace) -> int:
     kind, where = parse_source(args.source)
     out = Path(args.out)
+    if args.format == "depthai":
+        if kind != "sim":
+            raise ConfigError("--format depthai is only wired for sim sources yet; record an OAK as png")
+        from .depthai_recording import record_with_depthai
+
+        n = record_with_depthai(where, out)
+        print(f"recorded {n} frames with RecordVideo → {out}", file=sys.stderr)
+        return 0
     (out / "frames").mkdir(parents=True, exist_ok=True)
     if kind == "sim":
         source = SimulatedDevice(where, timing="recorded" if args.seconds else "fast")

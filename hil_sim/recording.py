@@ -9,6 +9,7 @@ Layout (documented for users in ``hil_sim/RECORDING.md``)::
       frames/000000.png   one image per frame, sorted by name
       masks/000000.png    optional: true lip masks (white = lip), same stems
       keys/open.png …     optional: the speaker's key shapes open, closed, clenched, e
+      video.avi + .mcap   optional instead of frames/: DepthAI RecordVideo output ("depthai" in the metadata)
       truth.jsonl         optional: one line per frame, {"frame", "file", "outline": [[x, y], ...],
                            "opening": px}, the true outer contour (input-frame pixels)
 """

@@ -14,7 +14,9 @@ duplicated frames, timestamp jitter, a projector-light sweep (brightness and
 colour), a stall of T seconds, and a disconnect followed by a reconnect.
 
 A damaged frame is skipped and reported by name in :attr:`SimulatedDevice.errors`;
-the rest of the recording still plays.
+the rest of the recording still plays. A recording made by DepthAI's
+``RecordVideo`` (:mod:`.depthai_recording`) is replayed with ``dai.node.ReplayVideo``
+into the same graph (faults are not injected there).
 """
 from __future__ import annotations
 
@@ -95,12 +97,25 @@ class SimulatedDevice:
             raise ConfigError(f"timing must be 'recorded' or 'fast', got {timing!r}")
         path = Path(recording)
         fps, frames_path = 15.0, path
+        self._depthai_files = None
+        size = None
         if (path / "recording.json").is_file():
             rec = open_recording(path)
             fps, frames_path = rec.fps, rec.frames_dir
+            if "depthai" in rec.meta:  # RecordVideo output: replayed by ReplayVideo
+                d = rec.meta["depthai"]
+                self._depthai_files = (path / d["video"], path / d["metadata"])
+                for f in self._depthai_files:
+                    if not f.is_file():
+                        raise ConfigError(f"{f}: missing file of the DepthAI recording")
+                if faults != Faults():
+                    raise ConfigError("fault injection works on image recordings, not on DepthAI "
+                                      "RecordVideo recordings")
+                size = tuple(rec.meta["frame_size"])
         self._frames_path = frames_path
-        first = next(f for f in iter_frames(frames_path) if f.image is not None)
-        size = (first.image.shape[1], first.image.shape[0])
+        if size is None:
+            first = next(f for f in iter_frames(frames_path) if f.image is not None)
+            size = (first.image.shape[1], first.image.shape[0])
         self.config = config or PipelineConfig.full_frame(size, fps)
         if size != tuple(self.config.sensor_size):
             raise ConfigError(f"the recording's frames are {size[0]}x{size[1]}, the pipeline's sensor size "
@@ -184,11 +199,23 @@ class SimulatedDevice:
             self.finished.set()
 
     # --- the source contract ---------------------------------------------------------------
-    def start(self) -> "SimulatedDevice":
+    def start(self, host_processing=None) -> "SimulatedDevice":
+        """Build and start the graph. ``host_processing(pipeline, frames_output)``, if given,
+        attaches host nodes behind the ImageManip (e.g. :func:`lipcap.host.graph_node.attach_extraction`)."""
         dai = self._dai
         self._pipeline = dai.Pipeline(False)
-        node = self._make_node(self._pipeline)
+        if self._depthai_files is not None:
+            node = self._pipeline.create(dai.node.ReplayVideo)
+            node.setReplayVideoFile(str(self._depthai_files[0]))
+            node.setReplayMetadataFile(str(self._depthai_files[1]))
+            node.setOutFrameType(dai.ImgFrame.Type.BGR888i)
+            node.setLoop(self.loop)
+            self.online.set()
+        else:
+            node = self._make_node(self._pipeline)
         graph = build_graph(self._pipeline, node.out, self.config, run_on_host=True)
+        if host_processing is not None:
+            host_processing(self._pipeline, graph.out)
         self._queue = graph.out.createOutputQueue(maxSize=8, blocking=True)
         self._pipeline.start()
         return self
@@ -201,19 +228,22 @@ class SimulatedDevice:
         """The next frame, or None when none came within ``timeout`` seconds or the
         recording has ended (``finished`` is set) and every frame has been taken."""
         deadline = time.monotonic() + timeout
+        closed = self._dai.MessageQueue.QueueException  # raised once the graph has shut down
         msg = None
-        while msg is None:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return None
-            msg = self._queue.get(datetime.timedelta(seconds=min(left, 0.05)))
-            if msg is None and self.finished.is_set():
-                msg = self._queue.tryGet()  # the graph may still hold the last frames
-                if msg is None:
-                    # ImageManip may be converting the final frame: one last short wait.
-                    msg = self._queue.get(datetime.timedelta(seconds=0.05))
+        try:
+            while msg is None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                msg = self._queue.get(datetime.timedelta(seconds=min(left, 0.05)))
+                if msg is None and self.finished.is_set():
+                    # The graph may still hold the last frames (ImageManip converting the final one).
+                    msg = self._queue.tryGet() or self._queue.get(datetime.timedelta(seconds=0.05))
                     if msg is None:
                         return None
+        except closed:  # ReplayVideo closes the graph's queues at the end of its file
+            self.finished.set()
+            return None
         dai = self._dai
         ts = msg.getTimestamp()
         latency = (dai.Clock.now() - ts).total_seconds()

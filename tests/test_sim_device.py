@@ -161,3 +161,53 @@ def test_config_file_round_trip_and_errors(tmp_path, rec):
         PipelineConfig.load(p)
     with pytest.raises(ConfigError, match="sensor size"):
         SimulatedDevice(rec, PipelineConfig.full_frame((320, 240), 15.0))  # the frames are 640x400
+
+
+def test_depthai_record_video_round_trip(rec, tmp_path):
+    """RecordVideo (.avi + .mcap) → ReplayVideo → the same graph: lossless, sequence numbers kept."""
+    from lipcap.hil_sim.depthai_recording import record_with_depthai
+
+    out = tmp_path / "darec"
+    assert record_with_depthai(rec, out, fps=15.0) == N
+    assert (out / "video.avi").stat().st_size > 0 and (out / "video.mcap").stat().st_size > 0
+    originals = [cv2.imread(str(p)) for p in sorted(rec.glob("*.png"))]
+    with SimulatedDevice(out, _config(160, 80, 320, 240)) as dev:
+        frames = _frames(dev)
+    assert [f.seq for f in frames] == list(range(N))
+    for f in frames:
+        np.testing.assert_array_equal(f.image, originals[f.seq][80:320, 160:480])
+    with pytest.raises(ConfigError, match="fault injection"):
+        SimulatedDevice(out, faults=Faults(drop_every=2))
+
+
+def test_host_processing_runs_as_a_node_of_the_graph(tmp_path):
+    """Extraction as a ThreadedHostNode behind the ImageManip gives the same contours as calling it."""
+    import threading
+
+    from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
+    from lipcap.hil_sim.synth import generate_sequence
+    from lipcap.host.extract import Extractor
+    from lipcap.host.graph_node import attach_extraction
+
+    frames = list(generate_sequence(6, seed=3))
+    for k, f in enumerate(frames):
+        cv2.imwrite(str(tmp_path / f"{k:03d}.png"), f.image)
+    calib = calibrate_thresholds([LabelledFrame(str(k), f.image, f.lip_mask) for k, f in enumerate(frames)]).calibration
+    r = calib.roi
+    config = PipelineConfig(sensor_size=(320, 240), roi=CropRoi(r.x, r.y, r.w, r.h), output_size=(r.w, r.h))
+    extractor = Extractor(calib)
+    results, all_in = {}, threading.Event()
+
+    def on_result(seq, ts, res):
+        results[seq] = res
+        if len(results) == len(frames):
+            all_in.set()
+
+    dev = SimulatedDevice(tmp_path, config).start(lambda p, out: attach_extraction(p, out, extractor, on_result))
+    try:
+        _frames(dev)
+        assert all_in.wait(10)
+    finally:
+        dev.stop()
+    for k, f in enumerate(frames):
+        np.testing.assert_allclose(results[k].contour, extractor(f.image).contour, atol=1e-9)
