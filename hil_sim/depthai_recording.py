@@ -76,3 +76,28 @@ def record_with_depthai(source: str | Path, out: str | Path, fps: float | None =
     write_metadata(out, fps, count["size"], source=f"depthai RecordVideo of {source}",
                    depthai={"video": VIDEO, "metadata": METADATA})
     return count["n"]
+
+
+def record_oak_with_depthai(config, device_id: str | None, out: str | Path, seconds: float) -> None:
+    """Record an OAK's whole sensor frames with RecordVideo (on request only: opens hardware).
+
+    NOT RUN ON HARDWARE in this project (no OAK was attached); the simulated path above is tested.
+    """
+    dai = depthai()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = dai.Device(dai.DeviceInfo(device_id)) if device_id else dai.Device()
+    with dai.Pipeline(device) as p:
+        cam = p.create(dai.node.Camera).build(getattr(dai.CameraBoardSocket, config.camera_socket))
+        frames = cam.requestOutput(tuple(config.sensor_size), dai.ImgFrame.Type.NV12, fps=config.fps)
+        rec_node = p.create(dai.node.RecordVideo)
+        rec_node.setFps(int(round(config.fps)))
+        rec_node.setRecordVideoFile(str(out / VIDEO))
+        rec_node.setRecordMetadataFile(str(out / METADATA))
+        frames.link(rec_node.input)
+        p.start()
+        threading.Event().wait(seconds)  # recording length, not synchronisation
+        p.stop()
+        p.wait()
+    write_metadata(out, config.fps, config.sensor_size, source=f"oak:{device_id or 'first available'}",
+                   depthai={"video": VIDEO, "metadata": METADATA})

@@ -21,12 +21,17 @@ def main_record(args: argparse.Namespace) -> int:
     kind, where = parse_source(args.source)
     out = Path(args.out)
     if args.format == "depthai":
-        if kind != "sim":
-            raise ConfigError("--format depthai is only wired for sim sources yet; record an OAK as png")
-        from .depthai_recording import record_with_depthai
+        from .depthai_recording import record_oak_with_depthai, record_with_depthai
 
-        n = record_with_depthai(where, out)
-        print(f"recorded {n} frames with RecordVideo → {out}", file=sys.stderr)
+        if kind == "sim":
+            n = record_with_depthai(where, out)
+            print(f"recorded {n} frames with RecordVideo → {out}", file=sys.stderr)
+        else:
+            if not args.seconds:
+                raise ConfigError("--source oak --format depthai needs --seconds")
+            base = PipelineConfig.load(args.config) if args.config else PipelineConfig()
+            record_oak_with_depthai(base, where, out, args.seconds)
+            print(f"recorded {args.seconds:g} s from the OAK with RecordVideo → {out}", file=sys.stderr)
         return 0
     (out / "frames").mkdir(parents=True, exist_ok=True)
     if kind == "sim":

@@ -261,7 +261,7 @@ def _add_device(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--seconds", type=float, help="stop after this long (sim: paced like a camera)")
     c.add_argument("--config", help="oak: pipeline configuration JSON for the sensor size and fps")
     c.add_argument("--format", choices=["png", "depthai"], default="png",
-                   help="png frames, or DepthAI RecordVideo (video.avi + video.mcap; sim sources)")
+                   help="png frames, or DepthAI RecordVideo (video.avi + video.mcap)")
     c.set_defaults(func=_run("lipcap.hil_sim.record_cli", "main_record"))
 
 
