@@ -123,6 +123,13 @@ class LipShapeModel:
             raise InputArrayError("contours contain NaN or infinite coordinates")
         return (normalise(c, self.normalisation, self.origin) - self.mean) @ self.components.T / self.std
 
+    def residual_px(self, contour: np.ndarray) -> float:
+        """RMS distance (px) between a contour and its reconstruction from the model's
+        components: large when the model cannot explain the shape (an outlier)."""
+        d = self._vector(contour) - self.mean
+        r = d - (self.components @ d) @ self.components
+        return float(np.sqrt((r.reshape(-1, 2) ** 2).sum(axis=1).mean()))
+
     def reconstruct(self, alpha: np.ndarray) -> np.ndarray:
         """Contour (N, 2) in input-frame pixels from coefficients α (n,) in standard deviations."""
         a = np.asarray(alpha, dtype=np.float64)

@@ -208,6 +208,7 @@ def _add_puppet(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--fps", type=float, default=30.0, help="frames per second drawn (default 30)")
     d.add_argument("--seconds", type=float, help="stop after this long (default: run until stopped)")
     d.add_argument("--screenshot", help="windowed: save the 10th frame as a PNG (for checks)")
+    d.add_argument("--log", help="with --headless: one JSON line per drawn frame (seq shown, state, pose)")
     d.set_defaults(func=_run("lipcap.puppet.display_cli", "main_display"))
     r = sub.add_parser(
         "render", help="offline animation of the character from JSON lines",
@@ -265,6 +266,27 @@ def _add_device(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=_run("lipcap.hil_sim.record_cli", "main_record"))
 
 
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run", help="the main loop: source → contour → PCA → filter → mapping → link",
+        description="Run at camera rate from the simulated device (sim:RECORDING) or an OAK (oak, "
+        "oak:<id or IP>; the only command that looks for hardware). With --link, sends HELLO then "
+        "COEFFS; --out writes one JSON line per frame. Statistics on stderr; Ctrl-C/SIGTERM stop "
+        "cleanly (the display is told).")
+    p.add_argument("--source", required=True, help="sim:RECORDING, oak or oak:<device id or IP>")
+    p.add_argument("--calib", required=True)
+    p.add_argument("--model", required=True, help="lip shape model")
+    p.add_argument("--mapping", help="mapping onto the character (else lip coefficients are sent)")
+    p.add_argument("--link", help="serial URL or path for the display")
+    p.add_argument("--baud", type=int, default=115200)
+    p.add_argument("--out", help="JSON lines per frame")
+    p.add_argument("--seconds", type=float, help="stop after this long")
+    p.add_argument("--fast", action="store_true", help="sim: as fast as possible instead of camera rate")
+    p.add_argument("--hold", type=float, default=0.5, help="seconds a pose is held when lips are lost")
+    p.add_argument("--report-every", type=float, default=2.0, help="seconds between statistics lines")
+    p.set_defaults(func=_run("lipcap.host.run", "main_run"))
+
+
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
@@ -298,7 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"lipcap {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for add in (_add_demo, _add_extract, _add_calibrate, _add_synth, _add_bench, _add_footage, _add_link,
-                _add_puppet, _add_device):
+                _add_puppet, _add_device, _add_run):
         add(sub)
     return parser
 

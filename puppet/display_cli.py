@@ -9,6 +9,7 @@ bytes and reconnects (the link's receiver reopens the port by itself).
 from __future__ import annotations
 
 import argparse
+import json
 import queue
 import signal
 import sys
@@ -76,6 +77,7 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
     scene = PuppetScene(ctx, character)
     target = Offscreen(ctx, size)
     sink = FrameSink(args.out, args.fps, size) if args.out else None
+    log = open(args.log, "w") if args.log else None
     start = time.monotonic()
     frame = 0
     tick = threading.Event()
@@ -87,9 +89,12 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
             pose, _ = state.step(now)
             target.use()
             scene.draw(pose, size)
+            st = state.follower.status
             if sink is not None:
-                st = state.follower.status
                 sink.write(draw_status(target.read(), st.line(), error=st.error is not None))
+            if log is not None:
+                log.write(json.dumps({"frame": frame, "t": round(now, 4), "seq": st.last_seq,
+                                      "state": st.state, "pose": [round(float(v), 4) for v in pose]}) + "\n")
             frame += 1
             # Render at the display rate: wait for the next frame time.
             delay = start + frame / args.fps - time.monotonic()
@@ -98,6 +103,8 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
     finally:
         if sink is not None:
             sink.close()
+        if log is not None:
+            log.close()
     print(f"lipcap display: {frame} frames; {state.follower.status.line()}", file=sys.stderr)
     return 0
 

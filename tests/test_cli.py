@@ -15,7 +15,7 @@ COMMANDS = [[], ["demo"], ["extract"], ["calibrate"], ["calibrate", "thresholds"
             ["bench", "link"], ["link"], ["link", "selftest"], ["link", "encode"], ["link", "decode"],
             ["calibrate", "shape"], ["calibrate", "mapping"], ["bench", "display"], ["display"], ["render"],
             ["character"], ["character", "show"], ["pipeline"], ["pipeline", "show"], ["replay"],
-            ["bench", "sim"], ["record"]]
+            ["bench", "sim"], ["record"], ["run"]]
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "lipcap")
@@ -155,3 +155,18 @@ def test_record_from_the_simulated_device(tmp_path):
     assert rec.meta["frame_size"] == [320, 240] and rec.meta["source"].startswith("sim:")
     assert len(list((tmp_path / "frames").glob("*.png"))) == 120
     assert main(["record", "--source", "usb:0", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_run_command_offline(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "d")]) == 0
+    d = tmp_path / "d"
+    assert main(["run", "--source", f"sim:{bundled_recording()}", "--calib", str(d / "calib.json"),
+                 "--model", str(d / "lip_model.npz"), "--mapping", str(d / "mapping.json"), "--fast",
+                 "--out", str(tmp_path / "run.jsonl")]) == 0
+    lines = [json.loads(s) for s in (tmp_path / "run.jsonl").read_text().splitlines()]
+    assert [ln["frame"] for ln in lines] == list(range(120))
+    assert all(ln["found"] and len(ln["character"]) == 2 and len(ln["coefficients"]) == 3 for ln in lines)
+    err = capsys.readouterr().err
+    assert "done: 120 frames" in err and "lips in 120" in err
+    assert main(["run", "--source", "usb", "--calib", str(d / "calib.json"), "--model",
+                 str(d / "lip_model.npz")]) == 2

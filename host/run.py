@@ -1,0 +1,167 @@
+"""``lipcap run``: source → extraction → shape model → temporal filter → mapping → link, at camera rate.
+
+The source is the simulated device (``sim:RECORDING``, paced like a camera) or an OAK
+(``oak`` / ``oak:<id or IP>``, the only case that looks for hardware). With ``--link``
+the run sends HELLO, then one COEFFS per frame with lips (flags: found / held) and a
+"no lips" STATUS when they are lost; on Ctrl-C / SIGTERM it sends "shutting down",
+flushes and closes. Statistics go to stderr every few seconds.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from lipcap.errors import ConfigError
+from lipcap.firmware_pipeline.config import CropRoi, PipelineConfig
+from lipcap.link.codec import (FLAG_FOUND, FLAG_HELD, STATUS_NO_LIPS, STATUS_SHUTDOWN, coeffs, hello,
+                               status)
+
+from .calib import LipCalibration
+from .extract import Extractor
+from .mapping import Mapping
+from .oak_source import OakSource, parse_source
+from .shape_model import LipShapeModel
+from .temporal import CoefficientTracker, TrackerConfig
+
+
+class StageTimes:
+    """Per-stage durations (ms), reported as p50/p99."""
+
+    def __init__(self) -> None:
+        self.t: dict[str, list[float]] = defaultdict(list)
+
+    def add(self, name: str, seconds: float) -> None:
+        self.t[name].append(seconds * 1e3)
+
+    def line(self) -> str:
+        return ", ".join(f"{k} {np.percentile(v, 50):.2f}/{np.percentile(v, 99):.2f}" for k, v in self.t.items() if v)
+
+
+def _open_source(text: str, calib: LipCalibration, fast: bool):
+    kind, where = parse_source(text)
+    if kind == "sim":
+        from lipcap.hil_sim.sim_device import SimulatedDevice
+
+        # No crop in the simulated graph: the host crops the calibration's ROI itself.
+        return SimulatedDevice(where, timing="fast" if fast else "recorded"), False
+    r = calib.roi
+    if r.x % 2 or r.y % 2:
+        raise ConfigError("the calibration's ROI origin is odd; the OAK crops on even pixels — recalibrate")
+    w, h = calib.frame_size
+    config = PipelineConfig(sensor_size=(w, h), roi=CropRoi(r.x, r.y, r.w, r.h), output_size=(r.w, r.h))
+    return OakSource(config, where), True
+
+
+def main_run(args: argparse.Namespace) -> int:
+    calib = LipCalibration.load(args.calib)
+    model = LipShapeModel.load(args.model)
+    mapping = Mapping.load(args.mapping) if args.mapping else None
+    if mapping is not None and mapping.n_lip != model.n_components:
+        raise ConfigError(f"{args.mapping} maps {mapping.n_lip} lip coefficients, {args.model} has "
+                          f"{model.n_components}")
+    extractor = Extractor(calib, n_points=model.n_points)
+    tracker = CoefficientTracker(model.n_components, TrackerConfig(hold_s=args.hold))
+    source, roi_applied = _open_source(args.source, calib, args.fast)
+
+    sender = None
+    if args.link:
+        from lipcap.link.transport import Sender
+
+        char_id = bytes.fromhex(mapping.meta["character"])[:8] if mapping and "character" in mapping.meta else b"\0" * 8
+        n_char = mapping.e_map.shape[0] if mapping else model.n_components
+        sender = Sender(args.link, baudrate=args.baud,
+                        hello=lambda: hello(0, int(time.monotonic_ns() // 1000), char_id, n_char,
+                                            model.n_components, source.fps),
+                        on_event=lambda k, d: print(f"lipcap run: link {k}: {d}", file=sys.stderr)).start()
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda s, f: stop.set())
+    out = open(args.out, "w") if args.out else None
+    stages, e2e = StageTimes(), []
+    n = found = dropped = 0
+    last_seq = None
+    seq_out = 0
+    t_start = time.monotonic()
+    t_report = t_start
+    try:
+        source.start()
+        print(f"lipcap run: {source.name}, {source.frame_size[0]}x{source.frame_size[1]} @ {source.fps:g} fps"
+              + (f" → {args.link}" if args.link else ""), file=sys.stderr)
+        while not stop.is_set():
+            if args.seconds and time.monotonic() - t_start >= args.seconds:
+                break
+            t0 = time.perf_counter()
+            frame = source.get(timeout=2.0)
+            if frame is None:
+                if getattr(source, "finished", None) is not None and source.finished.is_set():
+                    break
+                continue
+            if last_seq is not None and frame.seq > last_seq + 1:
+                dropped += frame.seq - last_seq - 1
+            last_seq = frame.seq
+            t1 = time.perf_counter()
+            res = extractor(frame.image, roi_applied=roi_applied)
+            t2 = time.perf_counter()
+            alpha = model.project(res.contour) if res.found else None
+            residual = model.residual_px(res.contour) if res.found else 0.0
+            t3 = time.perf_counter()
+            pose = tracker.update(alpha, frame.timestamp_s, residual)
+            t4 = time.perf_counter()
+            character = mapping.apply(pose.alpha) if (mapping is not None and pose.alpha is not None) else None
+            t5 = time.perf_counter()
+            ts_us = int(frame.timestamp_s * 1e6)
+            if sender is not None:
+                if pose.alpha is not None:
+                    flags = FLAG_FOUND | (FLAG_HELD if pose.state == "held" else 0)
+                    sender.send(coeffs(seq_out % 65536, ts_us,
+                                       character if character is not None else pose.alpha,
+                                       pose.alpha if character is not None else (), flags))
+                else:
+                    sender.send(status(seq_out % 65536, ts_us, STATUS_NO_LIPS))
+                seq_out += 1
+            t6 = time.perf_counter()
+            e2e.append((time.monotonic() - frame.timestamp_s) * 1e3)
+            for name, a, b in (("get", t0, t1), ("extract", t1, t2), ("pca", t2, t3), ("filter", t3, t4),
+                               ("mapping", t4, t5), ("send", t5, t6)):
+                stages.add(name, b - a)
+            n += 1
+            found += res.found
+            if out is not None:
+                line = {"frame": frame.seq, "timestamp": round(frame.timestamp_s, 6), "found": bool(res.found),
+                        "state": pose.state}
+                if pose.alpha is not None:
+                    line["coefficients"] = [round(float(v), 5) for v in pose.alpha]
+                if character is not None:
+                    line["character"] = [round(float(v), 5) for v in character]
+                out.write(json.dumps(line) + "\n")
+            now = time.monotonic()
+            if now - t_report >= args.report_every:
+                t_report = now
+                el = now - t_start
+                print(f"lipcap run: {n / el:.1f} fps processed, lips in {found}/{n}, dropped {dropped}, "
+                      f"outliers held {tracker.outliers}; ms p50/p99: {stages.line()}; capture→sent "
+                      f"p50 {np.percentile(e2e, 50):.1f} p99 {np.percentile(e2e, 99):.1f} ms", file=sys.stderr)
+    finally:
+        if sender is not None:
+            try:
+                sender.send(status(seq_out % 65536, int(time.monotonic_ns() // 1000), STATUS_SHUTDOWN))
+                sender.flush(2.0)
+            finally:
+                sender.stop()
+        if out is not None:
+            out.close()
+        source.stop()
+    el = max(time.monotonic() - t_start, 1e-9)
+    print(f"lipcap run: done: {n} frames ({n / el:.1f} fps), lips in {found}, dropped {dropped}, outliers held "
+          f"{tracker.outliers}" + (f"; capture→sent p50 {np.percentile(e2e, 50):.1f} ms, p99 "
+                                   f"{np.percentile(e2e, 99):.1f} ms" if e2e else ""), file=sys.stderr)
+    return 0

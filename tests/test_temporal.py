@@ -1,0 +1,51 @@
+import numpy as np
+import pytest
+
+from lipcap.host.temporal import CoefficientTracker, OneEuro, TrackerConfig
+
+
+def test_one_euro_smooths_noise_and_follows_a_step():
+    rng = np.random.default_rng(0)
+    f = OneEuro(min_cutoff_hz=1.0, beta=0.5, d_cutoff_hz=1.0)
+    t = np.arange(300) / 60.0
+    clean = np.where(t < 2.5, 0.0, 1.0)
+    noisy = clean + rng.normal(0, 0.05, t.size)
+    out = np.array([f(np.array([v]), ti)[0] for v, ti in zip(noisy, t)])
+    assert out[60:140].std() < 0.5 * noisy[60:140].std()  # quieter at rest
+    assert abs(out[-1] - 1.0) < 0.05  # reaches the new level
+    settle = np.argmax(out[150:] > 0.9)
+    assert 0 < settle < 30  # within half a second at 60 Hz
+
+
+def test_tracker_holds_outliers_and_lost_lips():
+    tr = CoefficientTracker(2, TrackerConfig(max_jump_sd=3.0, accept_after=3, hold_s=0.5))
+    t = 0.0
+    for _ in range(10):
+        p = tr.update(np.array([0.5, -0.2]), t)
+        t += 1 / 30
+    assert p.state == "tracking"
+    spike = tr.update(np.array([6.0, -0.2]), t)  # one wild frame
+    assert spike.state == "held" and spike.outlier and spike.alpha[0] < 1.0
+    t += 1 / 30
+    back = tr.update(np.array([0.5, -0.2]), t)
+    assert back.state == "tracking"
+    # A jump that persists is a real movement: accepted after accept_after frames.
+    states = []
+    for _ in range(4):
+        t += 1 / 30
+        states.append(tr.update(np.array([4.5, -0.2]), t).state)
+    assert states[:2] == ["held", "held"] and states[-1] == "tracking"
+    # Model cannot explain the contour: held.
+    t += 1 / 30
+    assert tr.update(np.array([4.5, -0.2]), t, residual_px=10.0).state == "held"
+    # Lips lost: held for hold_s, then lost.
+    t0 = t
+    assert tr.update(None, t0 + 0.2).state == "held"
+    lost = tr.update(None, t0 + 0.8)
+    assert lost.state == "lost" and lost.alpha is None
+    assert tr.update(np.array([np.nan, 0.0]), t0 + 0.9).state == "lost"
+
+
+def test_bad_config():
+    with pytest.raises(ValueError):
+        TrackerConfig(min_cutoff_hz=0)
