@@ -36,7 +36,7 @@ def record_with_depthai(source: str | Path, out: str | Path, fps: float | None =
     fps = fps or 15.0
     out.mkdir(parents=True, exist_ok=True)
     done = threading.Event()
-    count = {"n": 0, "size": None}
+    count = {"n": 0, "size": None, "last_seq": -1}
 
     class Frames(dai.node.ThreadedHostNode):
         def __init__(self) -> None:
@@ -54,6 +54,7 @@ def record_with_depthai(source: str | Path, out: str | Path, fps: float | None =
                     msg.setTimestamp(dai.Clock.now())
                     self.out.send(msg)
                     count["n"] += 1
+                    count["last_seq"] = f.index
                     count["size"] = (f.image.shape[1], f.image.shape[0])
             finally:
                 done.set()
@@ -74,7 +75,8 @@ def record_with_depthai(source: str | Path, out: str | Path, fps: float | None =
     if not count["n"]:
         raise ConfigError(f"{source}: no readable frames to record")
     write_metadata(out, fps, count["size"], source=f"depthai RecordVideo of {source}",
-                   depthai={"video": VIDEO, "metadata": METADATA})
+                   depthai={"video": VIDEO, "metadata": METADATA, "frames": count["n"],
+                            "last_seq": count["last_seq"]})
     return count["n"]
 
 

@@ -98,6 +98,9 @@ class SimulatedDevice:
         path = Path(recording)
         fps, frames_path = 15.0, path
         self._depthai_files = None
+        self._depthai_last_seq = None
+        self._sent = self._received = 0  # frames into the graph, frames taken out of it
+        self._last_replay_seq = -1
         size = None
         if (path / "recording.json").is_file():
             rec = open_recording(path)
@@ -105,6 +108,7 @@ class SimulatedDevice:
             if "depthai" in rec.meta:  # RecordVideo output: replayed by ReplayVideo
                 d = rec.meta["depthai"]
                 self._depthai_files = (path / d["video"], path / d["metadata"])
+                self._depthai_last_seq = d.get("last_seq")
                 for f in self._depthai_files:
                     if not f.is_file():
                         raise ConfigError(f"{f}: missing file of the DepthAI recording")
@@ -192,6 +196,7 @@ class SimulatedDevice:
                         if f.jitter_ms:
                             ts += datetime.timedelta(milliseconds=float(rng.uniform(-f.jitter_ms, f.jitter_ms)))
                         msg.setTimestamp(ts)
+                        self._sent += 1
                         node.out.send(msg)
                 if not self.loop:
                     return
@@ -203,13 +208,18 @@ class SimulatedDevice:
         """Build and start the graph. ``host_processing(pipeline, frames_output)``, if given,
         attaches host nodes behind the ImageManip (e.g. :func:`lipcap.host.graph_node.attach_extraction`)."""
         dai = self._dai
+        self._sent = self._received = 0
+        self.finished.clear()
         self._pipeline = dai.Pipeline(False)
         if self._depthai_files is not None:
             node = self._pipeline.create(dai.node.ReplayVideo)
             node.setReplayVideoFile(str(self._depthai_files[0]))
             node.setReplayMetadataFile(str(self._depthai_files[1]))
             node.setOutFrameType(dai.ImgFrame.Type.BGR888i)
-            node.setLoop(self.loop)
+            # ReplayVideo shuts the graph down when its file ends, dropping the frame still in the
+            # ImageManip; looping keeps it running, and get() ends the replay at the wrap instead.
+            node.setLoop(True)
+            self._last_replay_seq = -1
             self.online.set()
         else:
             node = self._make_node(self._pipeline)
@@ -236,14 +246,21 @@ class SimulatedDevice:
                 if left <= 0:
                     return None
                 msg = self._queue.get(datetime.timedelta(seconds=min(left, 0.05)))
-                if msg is None and self.finished.is_set():
-                    # The graph may still hold the last frames (ImageManip converting the final one).
-                    msg = self._queue.tryGet() or self._queue.get(datetime.timedelta(seconds=0.05))
-                    if msg is None:
-                        return None
-        except closed:  # ReplayVideo closes the graph's queues at the end of its file
+                # Ended once the replay finished and every frame it sent has come out of the graph.
+                if msg is None and self.finished.is_set() and self._received >= self._sent:
+                    return None
+        except closed:  # the graph has shut down
             self.finished.set()
             return None
+        self._received += 1
+        if self._depthai_files is not None and not self.loop:
+            seq = msg.getSequenceNum()
+            last = self._depthai_last_seq
+            # ReplayVideo looped round (it renumbers on) or restarted: the recording has ended.
+            if seq <= self._last_replay_seq or (last is not None and seq > last):
+                self.finished.set()
+                return None
+            self._last_replay_seq = seq
         dai = self._dai
         ts = msg.getTimestamp()
         latency = (dai.Clock.now() - ts).total_seconds()
