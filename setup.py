@@ -31,6 +31,7 @@ setup(
     extras_require={
         "dev": [
             "pytest>=8",
+            "pytest-timeout>=2.2",
             "hypothesis>=6.100",
             "scipy>=1.11",
             "scikit-learn>=1.4",

@@ -22,10 +22,10 @@ def main_show(args: argparse.Namespace) -> int:
         def run(self) -> None:
             pass
 
-    pipeline = dai.Pipeline(False)
-    src = pipeline.create(CameraStandIn)
-    build_graph(pipeline, src.out, config, run_on_host=True)
-    print(describe(pipeline, config, "CameraStandIn (dai.node.Camera on an OAK)"))
+    with dai.Pipeline(False) as pipeline:  # never started; the context manager releases it cleanly
+        src = pipeline.create(CameraStandIn)
+        build_graph(pipeline, src.out, config, run_on_host=True)
+        print(describe(pipeline, config, "CameraStandIn (dai.node.Camera on an OAK)"))
     print("on an OAK: Camera.build(socket).requestOutput(sensor_size, NV12, fps) feeds the ImageManip, "
           "which then runs on the device")
     return 0

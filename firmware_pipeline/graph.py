@@ -43,7 +43,8 @@ def build_graph(pipeline, source_output, config: PipelineConfig, run_on_host: bo
     manip.initialConfig.setOutputSize(*config.output_size)
     manip.initialConfig.setFrameType(getattr(dai.ImgFrame.Type, config.frame_type))
     ow, oh = config.output_size
-    manip.setMaxOutputFrameSize(ow * oh * 3)
+    # Room for 3 bytes per pixel plus row padding, so no output type can outgrow its buffer.
+    manip.setMaxOutputFrameSize(2 * ow * oh * 3 + 65536)
     source_output.link(manip.inputImage)
     return Graph(manip, manip.out)
 

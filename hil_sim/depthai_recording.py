@@ -67,7 +67,8 @@ def record_with_depthai(source: str | Path, out: str | Path, fps: float | None =
         rec_node.setRecordMetadataFile(str(out / METADATA))
         src.out.link(rec_node.input)
         p.start()
-        done.wait()
+        if not done.wait(120.0):
+            raise ConfigError(f"{source}: the recording node did not finish within 120 s")
         # RecordVideo drains its input before the pipeline stops.
         threading.Event().wait(0.5)
         p.stop()

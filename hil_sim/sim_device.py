@@ -265,7 +265,8 @@ class SimulatedDevice:
         ts = msg.getTimestamp()
         latency = (dai.Clock.now() - ts).total_seconds()
         ftype = str(msg.getType()).split(".")[-1]
-        image = msg.getCvFrame() if ftype != "GRAY8" else msg.getFrame()
+        # Copy out of the message: the host keeps frames longer than depthai keeps its buffers.
+        image = np.array(msg.getCvFrame() if ftype != "GRAY8" else msg.getFrame(), copy=True)
         return DeviceFrame(image, msg.getSequenceNum(), ts.total_seconds(), latency, ftype)
 
     def stop(self) -> None:

@@ -19,6 +19,8 @@ import logging
 import threading
 import time
 
+import numpy as np
+
 from lipcap.errors import LipcapError
 from lipcap.firmware_pipeline.config import PipelineConfig
 from lipcap.firmware_pipeline.dai_import import depthai
@@ -112,7 +114,8 @@ class OakSource:
             return None
         ts = msg.getTimestamp()
         ftype = str(msg.getType()).split(".")[-1]
-        image = msg.getCvFrame() if ftype != "GRAY8" else msg.getFrame()
+        # Copy out of the message: the host keeps frames longer than depthai keeps its buffers.
+        image = np.array(msg.getCvFrame() if ftype != "GRAY8" else msg.getFrame(), copy=True)
         return DeviceFrame(image, msg.getSequenceNum(), ts.total_seconds(),
                            (dai.Clock.now() - ts).total_seconds(), ftype)
 

@@ -44,13 +44,15 @@ class StageTimes:
         return ", ".join(f"{k} {np.percentile(v, 50):.2f}/{np.percentile(v, 99):.2f}" for k, v in self.t.items() if v)
 
 
-def _open_source(text: str, calib: LipCalibration, fast: bool):
+def _open_source(text: str, calib: LipCalibration, fast: bool, faults=None):
     kind, where = parse_source(text)
     if kind == "sim":
-        from lipcap.hil_sim.sim_device import SimulatedDevice
+        from lipcap.hil_sim.sim_device import Faults, SimulatedDevice
 
         # No crop in the simulated graph: the host crops the calibration's ROI itself.
-        return SimulatedDevice(where, timing="fast" if fast else "recorded"), False
+        return SimulatedDevice(where, timing="fast" if fast else "recorded", faults=faults or Faults()), False
+    if faults is not None:
+        raise ConfigError("fault injection (--drop-every, --stall-at, …) is for sim: sources only")
     r = calib.roi
     if r.x % 2 or r.y % 2:
         raise ConfigError("the calibration's ROI origin is odd; the OAK crops on even pixels — recalibrate")
@@ -68,7 +70,14 @@ def main_run(args: argparse.Namespace) -> int:
                           f"{model.n_components}")
     extractor = Extractor(calib, n_points=model.n_points)
     tracker = CoefficientTracker(model.n_components, TrackerConfig(hold_s=args.hold))
-    source, roi_applied = _open_source(args.source, calib, args.fast)
+    faults = None
+    if any((args.drop_every, args.light_sweep, args.stall_at >= 0, args.disconnect_at >= 0)):
+        from lipcap.hil_sim.sim_device import Faults
+
+        faults = Faults(drop_every=args.drop_every, light_sweep=args.light_sweep, stall_at=args.stall_at,
+                        stall_s=args.stall_s, disconnect_at=args.disconnect_at,
+                        reconnect_after_s=args.reconnect_after)
+    source, roi_applied = _open_source(args.source, calib, args.fast, faults)
 
     sender = None
     if args.link:
@@ -99,8 +108,8 @@ def main_run(args: argparse.Namespace) -> int:
             if args.seconds and time.monotonic() - t_start >= args.seconds:
                 break
             t0 = time.perf_counter()
-            frame = source.get(timeout=2.0)
-            if frame is None:
+            frame = source.get(timeout=0.5)
+            if frame is None:  # a stalled device: the display shows "no signal" after 0.5 s
                 if getattr(source, "finished", None) is not None and source.finished.is_set():
                     break
                 continue
@@ -159,6 +168,8 @@ def main_run(args: argparse.Namespace) -> int:
         if out is not None:
             out.close()
         source.stop()
+    for e in getattr(source, "errors", []):
+        print(f"lipcap run: damaged input skipped: {e}", file=sys.stderr)
     el = max(time.monotonic() - t_start, 1e-9)
     print(f"lipcap run: done: {n} frames ({n / el:.1f} fps), lips in {found}, dropped {dropped}, outliers held "
           f"{tracker.outliers}" + (f"; capture→sent p50 {np.percentile(e2e, 50):.1f} ms, p99 "

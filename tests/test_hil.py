@@ -1,10 +1,13 @@
 """Hardware-in-the-loop over the whole chain, without hardware:
 simulated device (DepthAI graph in dai.Pipeline(False)) → lipcap run → pty serial at 115200
-baud → lipcap display (another process, rendering headless). The puppet's mouth opening,
-measured in rendered pixels, must follow the recording's true lip opening."""
+baud → lipcap display (another process, rendering headless).
+
+Each scenario says what the user sees on the lab monitor."""
 import json
+import shutil
 import subprocess
 import sys
+import threading
 
 import cv2
 import numpy as np
@@ -15,6 +18,8 @@ from lipcap.hil_sim.recording import bundled_recording, open_recording
 from lipcap.link.virtual_pair import VirtualSerialPair
 from lipcap.puppet.gl import DisplayError, headless_context
 from lipcap.puppet.measure import mouth_opening_px
+
+TRUTH = None
 
 
 @pytest.fixture(scope="module")
@@ -28,36 +33,131 @@ def models(tmp_path_factory):
     return d
 
 
-def test_puppet_mouth_follows_the_true_lip_opening(models, tmp_path):
-    truth = [t["opening"] for t in open_recording(bundled_recording()).truth()]
+def chain(tmp_path, models, recording=None, run_args=(), display_seconds=11.0, during=None):
+    """Run display + run over a virtual serial pair; returns (run, display stderr, log, frames, sent)."""
+    recording = recording or bundled_recording()
     with VirtualSerialPair(115200) as pair:
         display = subprocess.Popen(
             [sys.executable, "-m", "lipcap.cli", "display", "--headless", "--link", pair.b_path,
-             "--seconds", "11", "--fps", "30", "--size", "320x240", "--out", str(tmp_path / "frames"),
-             "--log", str(tmp_path / "display.jsonl")],
+             "--seconds", str(display_seconds), "--fps", "30", "--size", "320x240",
+             "--out", str(tmp_path / "frames"), "--log", str(tmp_path / "display.jsonl")],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        run = subprocess.run(
-            [sys.executable, "-m", "lipcap.cli", "run", "--source", f"sim:{bundled_recording()}",
+        run = subprocess.Popen(
+            [sys.executable, "-m", "lipcap.cli", "run", "--source", f"sim:{recording}",
              "--calib", str(models / "calib.json"), "--model", str(models / "lip_model.npz"),
              "--mapping", str(models / "mapping.json"), "--link", pair.a_path,
-             "--out", str(tmp_path / "run.jsonl")],
-            capture_output=True, text=True, timeout=120)
+             "--out", str(tmp_path / "run.jsonl"), *run_args],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        if during is not None:
+            during(pair)
+        _, run_err = run.communicate(timeout=120)
         _, display_err = display.communicate(timeout=60)
-    assert run.returncode == 0, run.stderr
+    assert run.returncode == 0, run_err
     assert display.returncode == 0, display_err
-    sent = [json.loads(s) for s in (tmp_path / "run.jsonl").read_text().splitlines()]
-    assert len(sent) == 120 and all(np.isfinite(s["character"]).all() for s in sent)
     log = [json.loads(s) for s in (tmp_path / "display.jsonl").read_text().splitlines()]
     frames = sorted((tmp_path / "frames").glob("*.png"))
-    pairs = []
-    for entry, path in zip(log, frames):
-        # lipcap run numbers COEFFS by processed frame: with no drops, seq k is recording frame k.
-        if entry["state"] == "tracking" and entry["seq"] is not None and entry["seq"] < len(truth):
-            img = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)[:-24]  # without the status bar
-            pairs.append((mouth_opening_px(img), truth[entry["seq"]]))
+    sent = [json.loads(s) for s in (tmp_path / "run.jsonl").read_text().splitlines()]
+    return run_err, display_err, log, frames, sent
+
+
+def opening(path):
+    return mouth_opening_px(cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)[:-24])
+
+
+def states(log):
+    """Runs of the display state, e.g. ['no signal', 'tracking', 'no signal']."""
+    out = []
+    for e in log:
+        if not out or out[-1] != e["state"]:
+            out.append(e["state"])
+    return out
+
+
+def gaps_recovered(seen, gap="no signal"):
+    """How many times a run of ``gap`` sits between two runs of tracking."""
+    return sum(1 for i in range(1, len(seen) - 1)
+               if seen[i] == gap and "tracking" in seen[:i] and "tracking" in seen[i + 1:])
+
+
+def test_puppet_mouth_follows_the_true_lip_opening(models, tmp_path):
+    """The user sees the dog's mouth open and close with the speaker's lips."""
+    truth = [t["opening"] for t in open_recording(bundled_recording()).truth()]
+    run_err, display_err, log, frames, sent = chain(tmp_path, models)
+    assert len(sent) == 120 and all(np.isfinite(s["character"]).all() for s in sent)
+    pairs = [(opening(path), truth[e["seq"]]) for e, path in zip(log, frames)
+             # lipcap run numbers COEFFS by processed frame: with no drops, seq k is recording frame k.
+             if e["state"] == "tracking" and e["seq"] is not None and e["seq"] < len(truth)]
     assert len(pairs) > 150  # ~8 s of tracking at 30 fps
     rendered, true = np.array(pairs).T
     r = np.corrcoef(rendered, true)[0, 1]
     print(f"HIL: Pearson r(rendered mouth opening, true lip opening) = {r:.3f} over {len(pairs)} frames")
     assert r >= 0.9, r
+    # Nothing damaged or out of range reached the display.
     assert "ERROR" not in display_err and "dropped 0" in display_err
+
+
+def test_serial_unplugged_and_replugged_mid_run(models, tmp_path):
+    """The user sees "no signal" and the dog easing to rest while the cable is out, then the
+    dog speaking again once it is back, without restarting anything."""
+    def pull_cable(pair):
+        wait = threading.Event()
+        wait.wait(4.0)  # the scenario's timeline: 4 s into the run …
+        pair.unplug()
+        wait.wait(1.5)  # … 1.5 s without a cable
+        pair.replug()
+
+    run_err, display_err, log, frames, sent = chain(tmp_path, models, during=pull_cable)
+    assert gaps_recovered(states(log)) >= 1, states(log)
+    assert "link lost" in run_err and run_err.count("link connected") >= 2
+    assert "link lost" in display_err
+
+
+def test_device_stall_and_reconnect(models, tmp_path):
+    """The camera stalls for 1.5 s and then drops off for 1 s: the user sees "no signal" and
+    the dog at rest each time, then tracking resumes by itself."""
+    run_err, display_err, log, frames, sent = chain(
+        tmp_path, models, run_args=["--stall-at", "30", "--stall-s", "1.5",
+                                    "--disconnect-at", "70", "--reconnect-after", "1.0"],
+        display_seconds=14.0)
+    assert gaps_recovered(states(log)) >= 2, states(log)
+    assert len(sent) == 120 and all(s["found"] for s in sent)
+    quiet = [opening(p) for e, p in zip(log, frames) if e["state"] == "no signal" and e["t"] > 3]
+    assert quiet and np.median(quiet) < 8  # eased to the closed neutral pose
+
+
+def test_projector_light_sweep(models, tmp_path):
+    """Projector light sweeps ±12 % brightness with a colour swing: lips stay found and the dog
+    keeps following them."""
+    run_err, display_err, log, frames, sent = chain(tmp_path, models, run_args=["--light-sweep", "0.12"])
+    found = np.mean([s["found"] for s in sent])
+    assert found >= 0.95, found
+    truth = [t["opening"] for t in open_recording(bundled_recording()).truth()]
+    pairs = [(opening(p), truth[e["seq"]]) for e, p in zip(log, frames)
+             if e["state"] == "tracking" and e["seq"] is not None and e["seq"] < len(truth)]
+    rendered, true = np.array(pairs).T
+    assert np.corrcoef(rendered, true)[0, 1] >= 0.85
+
+
+def test_a_stretch_without_lips_and_a_corrupt_tail(models, tmp_path):
+    """Frames 40-64 show no lips (the speaker turned away) and the last 10 frame files are
+    damaged: the user sees the dog hold, then rest while the lips are gone, then speak again;
+    the run names the damaged files and finishes normally."""
+    rec = tmp_path / "rec"
+    shutil.copytree(bundled_recording(), rec)
+    frames_dir = rec / "frames"
+    files = sorted(frames_dir.glob("*.jpg"))
+    skin = cv2.imread(str(files[0]))
+    skin[:] = np.median(skin[:40, :40].reshape(-1, 3), axis=0)
+    for f in files[40:65]:
+        cv2.imwrite(str(f), skin)
+    for f in files[-10:]:
+        f.write_bytes(f.read_bytes()[:200])  # truncated JPEG
+    run_err, display_err, log, out_frames, sent = chain(tmp_path, models, recording=rec)
+    assert [s["frame"] for s in sent] == list(range(110))
+    assert not any(s["found"] for s in sent[40:65]) and all(s["found"] for s in sent[:40])
+    assert [s["state"] for s in sent[40:65]][:3] == ["held", "held", "held"]
+    assert sent[60]["state"] == "lost"
+    assert all(f"{f.name}" in run_err for f in files[-10:])
+    assert gaps_recovered(states(log), gap="no lips") >= 1, states(log)
+    resting = [opening(p) for e, p in zip(log, out_frames) if e["state"] == "no lips"]
+    assert resting and min(resting) < 5  # the mouth closes while the lips are gone
