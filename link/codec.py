@@ -283,11 +283,14 @@ class Decoder:
         if isinstance(msg, str):
             setattr(self.stats, msg, getattr(self.stats, msg) + 1)
             return None
-        if self._last_seq is not None:
+        if msg.type == HELLO:  # HELLO is numbered apart: it does not take part in loss detection
+            pass
+        elif self._last_seq is not None:
             gap = (msg.seq - self._last_seq - 1) % 0x10000
             if gap < 0x8000:  # a larger jump is a duplicate or a restarted sender, not a loss
                 self.stats.seq_gaps += gap
-        self._last_seq = msg.seq
+        if msg.type != HELLO:
+            self._last_seq = msg.seq
         self.stats.frames += 1
         self.stats.by_type[msg.type_name] = self.stats.by_type.get(msg.type_name, 0) + 1
         return msg

@@ -111,13 +111,16 @@ class Sender(_Reconnecting):
     newer one arrives is dropped (``replaced`` counts them), so a slow link
     shows the newest pose instead of a growing backlog. Control messages
     (HELLO, STATUS) queue in order and go first. ``hello`` (optional) builds
-    the HELLO sent after every (re)connect.
+    the HELLO sent after every (re)connect and again every ``hello_every_s``
+    seconds, so a display that (re)opens its end later still learns who is talking.
     """
 
     def __init__(self, url: str, baudrate: int = DEFAULT_BAUD, on_event: EventCallback | None = None,
                  backoff: tuple[float, float] = (0.05, 2.0),
-                 hello: Callable[[], Message] | None = None) -> None:
+                 hello: Callable[[], Message] | None = None, hello_every_s: float = 2.0) -> None:
         super().__init__(url, baudrate, on_event, backoff, "lipcap-link-sender")
+        self._hello_every = hello_every_s
+        self._last_hello = 0.0
         self._cond = threading.Condition()
         self._pose: tuple[Message, bytes] | None = None
         self._control: collections.deque[tuple[Message | None, bytes]] = collections.deque(maxlen=64)
@@ -143,10 +146,7 @@ class Sender(_Reconnecting):
             self._cond.notify()
 
     def _on_connect(self) -> None:
-        if self._hello is not None:
-            with self._cond:
-                self._control.appendleft((None, encode(self._hello())))
-                self._cond.notify()
+        self._last_hello = 0.0  # HELLO goes first on every (re)connect
 
     def _next(self):
         with self._cond:
@@ -164,10 +164,15 @@ class Sender(_Reconnecting):
         while not self._stop.is_set():
             if self.port is None and not self._connect():
                 return
-            item = self._next()
-            if item is None:
-                return
-            _, frame = item
+            if self._hello is not None and time.monotonic() - self._last_hello > self._hello_every:
+                item = (None, encode(self._hello()))  # due again: before whatever comes next
+            else:
+                item = self._next()
+                if item is None:
+                    return
+            msg, frame = item
+            if msg is None or msg.type_name == "HELLO":
+                self._last_hello = time.monotonic()
             try:
                 self.port.write(frame)
                 self.sent += 1

@@ -78,10 +78,10 @@ class PoseFollower:
     def message(self, msg: Message, now: float) -> None:
         self._last_msg = now
         self._rate_times = [t for t in self._rate_times if now - t < 1.0] + [now]
-        self.status.last_seq = msg.seq
-        if msg.type == HELLO:
+        if msg.type == HELLO:  # HELLO has its own numbering; the status shows the poses'
             self.hello(msg)
             return
+        self.status.last_seq = msg.seq
         if self.status.error:
             return
         if msg.type == COEFFS and msg.flags & FLAG_FOUND:

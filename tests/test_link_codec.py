@@ -173,3 +173,7 @@ def test_sequence_gaps_are_counted():
         list(dec.feed(encode(coeffs(seq, 0, [1.0]))))
     # 65535 and 0 missing across the wrap, 3 and 4 missing; 6 → 0 is a restarted sender, not a loss.
     assert dec.stats.seq_gaps == 4
+    # HELLO is numbered apart and does not break the sequence.
+    list(dec.feed(encode(hello(0, 0, b"12345678", 2, 3, 15.0))))
+    list(dec.feed(encode(coeffs(2, 0, [1.0]))))
+    assert dec.stats.seq_gaps == 4

@@ -74,7 +74,7 @@ def test_unplug_and_replug_resume_on_the_same_path():
                     hello=lambda: hello(0, 0, b"dogdog01", 2, 3, 60.0)).start()
         assert tx.connected.wait(5) and rx.connected.wait(5)
         _stream(tx, 1, 30, 60.0)
-        before = _drain(q, 31, 5.0)
+        before = _drain(q, 33, 3.0)
         assert [m.seq for m in before if m.type == COEFFS] == list(range(1, 31))
         pair.unplug()
         assert rx.lost.wait(5)
@@ -88,10 +88,15 @@ def test_unplug_and_replug_resume_on_the_same_path():
         pair.replug()
         assert tx.connected.wait(5) and rx.connected.wait(5)
         _stream(tx, 400, 30, 60.0)
-        after = _drain(q, 40, 5.0)
+        after = _drain(q, 40, 3.0)  # everything that comes (the drain ends on its timeout)
+        # HELLO comes again within its period even if the display opened its end late.
+        deadline = time.monotonic() + 5.0
+        while not any(m.type == HELLO for m in after) and time.monotonic() < deadline:
+            tx.send(coeffs(500, 0, [0.0]))
+            after += _drain(q, 1, 0.5)
         tx.stop()
         rx.stop()
-    seqs = [m.seq for m in after if m.type == COEFFS]
+    seqs = [m.seq for m in after if m.type == COEFFS and m.seq < 500]
     assert seqs[-30:] == list(range(400, 430))
     assert any(m.type == HELLO for m in after)  # HELLO again after the reconnect
     assert tx.reconnects >= 1 and rx.reconnects >= 1
