@@ -131,6 +131,7 @@ class SimulatedDevice:
         self.errors: list[str] = []
         self.events: list[tuple[float, str]] = []
         self.finished = threading.Event()
+        self._halt = threading.Event()
         self.online = threading.Event()
         self._pipeline = None
         self._queue = None
@@ -147,7 +148,10 @@ class SimulatedDevice:
                 self.out = self.createOutput()
 
             def run(self) -> None:
-                device._play(self)
+                try:
+                    device._play(self)
+                finally:  # however the replay ends, say so (get() and stop() wait on it)
+                    device.finished.set()
 
         return pipeline.create(ReplayNode)
 
@@ -157,12 +161,12 @@ class SimulatedDevice:
         period = 1.0 / self.fps
         start = time.monotonic()
         sent = 0
-        stop = threading.Event()
+        stop = self._halt  # stop() sets it: every wait below ends at once
         self.online.set()
         try:
             while True:
                 for frame in iter_frames(self._frames_path):
-                    if not node.isRunning():
+                    if stop.is_set() or not node.isRunning():
                         return
                     k = frame.index
                     if frame.image is None:
@@ -210,6 +214,7 @@ class SimulatedDevice:
         dai = self._dai
         self._sent = self._received = 0
         self.finished.clear()
+        self._halt.clear()
         self._pipeline = dai.Pipeline(False)
         if self._depthai_files is not None:
             node = self._pipeline.create(dai.node.ReplayVideo)
@@ -271,6 +276,18 @@ class SimulatedDevice:
 
     def stop(self) -> None:
         if self._pipeline is not None:
+            # The replay node may be blocked sending into a full queue nobody reads any more;
+            # depthai's stop() does not always free it and wait() then hangs. Ask it to end and
+            # empty the queue until it has.
+            self._halt.set()
+            if self._depthai_files is None:
+                deadline = time.monotonic() + 5.0
+                while not self.finished.is_set() and time.monotonic() < deadline:
+                    try:
+                        self._queue.tryGet()
+                    except self._dai.MessageQueue.QueueException:
+                        break
+                    self.finished.wait(0.01)
             self._pipeline.stop()
             self._pipeline.wait()
             self._pipeline = None
