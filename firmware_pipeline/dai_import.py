@@ -12,3 +12,16 @@ def depthai():
     import depthai as dai
 
     return dai
+
+
+def bgr_frame(image, seq: int, timestamp=None):
+    """A ``dai.ImgFrame`` (BGR888i) holding a copy of ``image`` (H, W, 3 uint8), numbered
+    ``seq`` and stamped ``timestamp`` (default: now on ``dai.Clock``, as a camera would)."""
+    import numpy as np
+
+    dai = depthai()
+    msg = dai.ImgFrame()
+    msg.setCvFrame(np.ascontiguousarray(image), dai.ImgFrame.Type.BGR888i)
+    msg.setSequenceNum(int(seq))
+    msg.setTimestamp(dai.Clock.now() if timestamp is None else timestamp)
+    return msg

@@ -13,10 +13,9 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
-import numpy as np
 
 from lipcap.errors import ConfigError
-from lipcap.firmware_pipeline.dai_import import depthai
+from lipcap.firmware_pipeline.dai_import import bgr_frame, depthai
 from lipcap.host.frame_source import iter_frames
 
 from .recording import open_recording, write_metadata
@@ -48,10 +47,7 @@ def record_with_depthai(source: str | Path, out: str | Path, fps: float | None =
                 for f in iter_frames(frames_path):
                     if f.image is None:
                         continue
-                    msg = dai.ImgFrame()
-                    msg.setCvFrame(np.ascontiguousarray(f.image), dai.ImgFrame.Type.BGR888i)
-                    msg.setSequenceNum(f.index)
-                    msg.setTimestamp(dai.Clock.now())
+                    msg = bgr_frame(f.image, f.index)
                     self.out.send(msg)
                     count["n"] += 1
                     count["last_seq"] = f.index

@@ -32,7 +32,7 @@ import numpy as np
 
 from lipcap.errors import ConfigError
 from lipcap.firmware_pipeline.config import PipelineConfig
-from lipcap.firmware_pipeline.dai_import import depthai
+from lipcap.firmware_pipeline.dai_import import bgr_frame, depthai
 from lipcap.firmware_pipeline.graph import build_graph
 from lipcap.host.frame_source import iter_frames
 
@@ -193,13 +193,10 @@ class SimulatedDevice:
                     img = _lighting(frame.image, k, self.fps, f) if f.light_sweep else frame.image
                     copies = 2 if f.duplicate_every >= 2 and k % f.duplicate_every == 0 else 1
                     for _ in range(copies):
-                        msg = dai.ImgFrame()
-                        msg.setCvFrame(np.ascontiguousarray(img), dai.ImgFrame.Type.BGR888i)
-                        msg.setSequenceNum(k)
                         ts = dai.Clock.now()
                         if f.jitter_ms:
                             ts += datetime.timedelta(milliseconds=float(rng.uniform(-f.jitter_ms, f.jitter_ms)))
-                        msg.setTimestamp(ts)
+                        msg = bgr_frame(img, k, ts)
                         self._sent += 1
                         node.out.send(msg)
                 if not self.loop:
