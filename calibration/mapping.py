@@ -111,3 +111,26 @@ def fit_mapping(
             "condition": cond if np.isfinite(cond) else None,
             "residual": residual.tolist(), **(meta or {})}
     return Mapping(e_map, x, info)
+
+
+def key_frame_coefficients(extractor, model, keyed_images, key_names):
+    """Lip coefficients A_lip (n, K) and S (K, K') of key frames given as
+    ``(key name, label, BGR image)``; the label names a frame with no lips in the error.
+
+    Raises
+    ------
+    DatasetError
+        If a key frame shows no lips (with the calibration the model records).
+    InputArrayError
+        On unknown key names or a key shape without a frame.
+    """
+    from lipcap.errors import DatasetError
+
+    keys, coeffs = [], []
+    for key, label, image in keyed_images:
+        res = extractor(image)
+        if not res.found:
+            raise DatasetError(f"key frame {label} ({key}): no lips found with the model's calibration")
+        keys.append(key)
+        coeffs.append(model.project(res.contour))
+    return np.stack(coeffs, axis=1), correspondence_matrix(keys, key_names)

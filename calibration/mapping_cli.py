@@ -15,7 +15,7 @@ from lipcap.host.shape_model import LipShapeModel
 from lipcap.puppet.character import Character, default_character_path
 from lipcap.typedconfig import from_dict
 
-from .mapping import PAPER_X, correspondence_matrix, fit_mapping
+from .mapping import PAPER_X, fit_mapping, key_frame_coefficients
 
 
 def parse_keys(text: str) -> list[tuple[str, str]]:
@@ -70,15 +70,8 @@ def main_mapping(args: argparse.Namespace) -> int:
     if not 1 <= n_cg <= character.n_components:
         raise ConfigError(f"--character-components must be 1 … {character.n_components}")
     extractor = Extractor(calib, n_points=model.n_points)
-    keys, coeffs = [], []
-    for key, frame, image in _key_images(parse_keys(args.keys), args.recording):
-        res = extractor(image)
-        if not res.found:
-            raise DatasetError(f"key frame {frame} ({key}): no lips found with the model's calibration")
-        keys.append(key)
-        coeffs.append(model.project(res.contour))
-    s = correspondence_matrix(keys, character.key_names)
-    a_lip = np.stack(coeffs, axis=1)
+    a_lip, s = key_frame_coefficients(extractor, model, _key_images(parse_keys(args.keys), args.recording),
+                                      character.key_names)
     a_cg = character.coefficients[:n_cg]
     x = parse_x(args.x) if args.x else None
     mapping = fit_mapping(a_lip, s, a_cg, x, meta={

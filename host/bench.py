@@ -115,7 +115,7 @@ def main_bench_extract(args: argparse.Namespace) -> int:
 
 def _bench_projection_and_mapping(extractor, frames, calib) -> tuple[float, float]:
     """Median per-frame time (µs) of α = U_nᵀ(f − μ)/σ and of α_cg = E_map X α."""
-    from lipcap.calibration.mapping import correspondence_matrix, fit_mapping
+    from lipcap.calibration.mapping import fit_mapping, key_frame_coefficients
     from lipcap.calibration.shape import fit_shape_model
     from lipcap.hil_sim.synth import Look, NATURAL_LIPS, SKIN, key_shape_poses, render
     from lipcap.puppet.character import Character, default_character_path
@@ -123,12 +123,9 @@ def _bench_projection_and_mapping(extractor, frames, calib) -> tuple[float, floa
     contours = [r.contour for r in (extractor(img) for img in frames) if r.found]
     model = fit_shape_model(np.stack(contours), calib, n_components=3)
     dog = Character.load(default_character_path())
-    names, coeffs = [], []
-    for name, pose in key_shape_poses().items():
-        res = extractor(render(pose, Look(NATURAL_LIPS, SKIN), seed=1).image)
-        names.append(name)
-        coeffs.append(model.project(res.contour))
-    mapping = fit_mapping(np.stack(coeffs, 1), correspondence_matrix(names, dog.key_names),
+    keyed = [(name, name, render(pose, Look(NATURAL_LIPS, SKIN), seed=1).image)
+             for name, pose in key_shape_poses().items()]
+    mapping = fit_mapping(*key_frame_coefficients(extractor, model, keyed, dog.key_names),
                           dog.coefficients[:2])
     t_proj, t_map = [], []
     for c in contours * 5:

@@ -23,7 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lipcap.calibration.dataset import read_mask
-from lipcap.calibration.mapping import correspondence_matrix, fit_mapping
+from lipcap.calibration.mapping import fit_mapping, key_frame_coefficients
 from lipcap.calibration.shape import fit_shape_model
 from lipcap.calibration.shape_report import shape_report
 from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
@@ -49,19 +49,16 @@ def _calibrate(rec, files):
 
 
 def _fit_mapping(rec, extractor, model, character):
-    names, coeffs = [], []
+    """The mapping from the recording's key frames, or None when it has none."""
+    keyed = []
     for name in character.key_names:
         matches = sorted(rec.keys_dir.glob(f"{name}.*")) if rec.keys_dir.is_dir() else []
         if not matches:
             return None
-        res = extractor(read_image(matches[0]))
-        if not res.found:
-            return None
-        names.append(name)
-        coeffs.append(model.project(res.contour))
-    return fit_mapping(np.stack(coeffs, 1), correspondence_matrix(names, character.key_names),
-                       character.coefficients[:2], meta={"lip_model": model.identity(),
-                                                         "character": character.identity()})
+        keyed.append((name, matches[0].name, read_image(matches[0])))
+    a_lip, s = key_frame_coefficients(extractor, model, keyed, character.key_names)
+    return fit_mapping(a_lip, s, character.coefficients[:2],
+                       meta={"lip_model": model.identity(), "character": character.identity()})
 
 
 def _plot_coefficients(path, alphas, characters, opening, found_idx):
