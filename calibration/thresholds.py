@@ -19,6 +19,8 @@ binary lip masks:
 3. **Area threshold**: with that box, each frame is labelled; ``min_area`` is
    put in the middle (geometric) of the range of values that give the best
    mean per-frame IoU, so specks are dropped with the widest safety margin.
+4. **Lighting**: the skin colour around the mouth and the range of light the
+   run-time adaptation can follow (:mod:`lipcap.calibration.lighting`).
 """
 from __future__ import annotations
 
@@ -33,6 +35,8 @@ from lipcap.errors import DatasetError
 from lipcap.host.calib import LipCalibration, Roi
 from lipcap.host.hsi import bgr_to_hsi
 from lipcap.host.threshold import HSIThresholds, lip_mask
+
+from .lighting import learn_lighting
 
 HUE_BINS = 180  # 2° each
 SAT_BINS = 64
@@ -271,11 +275,15 @@ def calibrate_thresholds(
             best_iou, best_box = val, box
     thr = _box_to_thresholds(best_box)
     min_area, per_frame = _choose_min_area(frames, roi, thr)
+    crops = [f.image[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w] for f in frames]
+    lighting = learn_lighting(crops, [f.mask[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w] for f in frames],
+                              thr, min_area)
     calib = LipCalibration(
         thresholds=thr,
         min_area=min_area,
         roi=roi,
         frame_size=(w, h),
+        lighting=lighting,
         mean_iou=float(np.mean(per_frame)),
         n_frames=len(frames),
         source=source,

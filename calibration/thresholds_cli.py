@@ -21,6 +21,13 @@ def main_thresholds(args: argparse.Namespace) -> int:
     print(f"hue {t.hue_min:.1f}..{t.hue_max:.1f} deg  sat {t.sat_min:.3f}..{t.sat_max:.3f}  "
           f"int {t.int_min:.1f}..{t.int_max:.1f}  min_area {calib.min_area} px  "
           f"ROI x={calib.roi.x} y={calib.roi.y} {calib.roi.w}x{calib.roi.h}")
+    lt = calib.lighting
+    if lt is None:
+        print("lighting: no skin band around the lips inside the ROI (widen --margin): thresholds stay fixed")
+    else:
+        print(f"lighting: adapted thresholds follow light ×{1 / lt.gain_max:.2f}..×{1 / lt.gain_min:.2f} "
+              f"(the box alone ×{lt.raw_range[0]:.2f}..×{lt.raw_range[1]:.2f}); skin B/G/R "
+              + "/".join(f"{v:.0f}" for v in lt.skin_bgr))
     calib.save(args.out)
     print(f"wrote {args.out}", file=sys.stderr)
     if args.report:

@@ -48,6 +48,7 @@ class Faults:
     jitter_ms: float = 0.0  # uniform timestamp jitter, ± ms
     light_sweep: float = 0.0  # projector light: gain 1 + a·sin, with a warm/cool colour swing
     light_period_s: float = 4.0  # period of the sweep in recording time
+    light_cycles: float = 0.0  # sweep periods before the light is steady again (0: the whole run)
     stall_at: int = -1  # frame index before which the device stalls …
     stall_s: float = 0.0  # … for this long
     disconnect_at: int = -1  # frame index at which the device drops off …
@@ -190,7 +191,8 @@ class SimulatedDevice:
                     sent += 1
                     if f.drop_every >= 2 and k % f.drop_every == f.drop_every - 1:
                         continue
-                    img = _lighting(frame.image, k, self.fps, f) if f.light_sweep else frame.image
+                    lit = f.light_sweep and (not f.light_cycles or k < f.light_cycles * f.light_period_s * self.fps)
+                    img = _lighting(frame.image, k, self.fps, f) if lit else frame.image
                     copies = 2 if f.duplicate_every >= 2 and k % f.duplicate_every == 0 else 1
                     for _ in range(copies):
                         ts = dai.Clock.now()

@@ -6,6 +6,8 @@ A JSON object::
      "thresholds": {"hue_min": …, "hue_max": …, "sat_min": …, "sat_max": …,
                     "int_min": …, "int_max": …},
      "min_area": 150, "max_area": null,
+     "lighting": {"skin_bgr": [B, G, R], "band": [l, t, r, b],
+                  "gain_min": 0.5, "gain_max": 2.0, "raw_range": [0.8, 1.3]},
      "roi": {"x": …, "y": …, "w": …, "h": …},   # input-frame pixels
      "frame_size": [W, H],
      "mean_iou": 0.91, "n_frames": 15, "source": "…", "lipcap_version": "0.1.0"}
@@ -26,6 +28,7 @@ from lipcap.errors import ConfigError, FileFormatError
 from lipcap.typedconfig import from_dict, to_dict
 from lipcap.versioned_json import atomic_write, read_versioned
 
+from .lighting import LightingReference
 from .threshold import HSIThresholds
 
 FORMAT = "lipcap.threshold-calibration"
@@ -62,6 +65,10 @@ class LipCalibration:
         Where the mouth is in the input frame; extraction looks only there.
     frame_size : (W, H)
         Size of the frames the calibration was made on.
+    lighting : LightingReference or None
+        Skin colour under the calibration light and the bounds of lighting
+        adaptation (:mod:`lipcap.host.lighting`); None in files written before
+        adaptation existed, which then run without it.
     """
 
     thresholds: HSIThresholds
@@ -69,6 +76,7 @@ class LipCalibration:
     roi: Roi
     frame_size: tuple[int, int]
     max_area: Optional[int] = None
+    lighting: Optional[LightingReference] = None
     mean_iou: Optional[float] = None
     n_frames: int = 0
     source: str = ""

@@ -5,7 +5,7 @@ contour in **input-frame** pixel coordinates (the ROI offset is added back).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -13,6 +13,7 @@ from lipcap.errors import InputArrayError
 
 from .calib import LipCalibration, Roi
 from .contour import outer_contour
+from .lighting import LightingAdapter
 from .regions import keep_lip_regions
 from .threshold import ThresholdLUT, lip_mask
 from .validate import check_bgr_image
@@ -32,12 +33,18 @@ class Extraction:
     mask : ndarray, shape (h, w), bool
         Kept lip regions inside the ROI.
     roi : Roi
+    light_gains : (3,) floats or None
+        B, G, R gains lighting adaptation applied (None: not adapted).
+    light_limited : bool
+        The light was beyond the calibrated range; the gains were clipped.
     """
 
     found: bool
     contour: np.ndarray | None
     mask: np.ndarray
     roi: Roi
+    light_gains: tuple[float, float, float] | None = None
+    light_limited: bool = False
 
 
 def crop_roi(image: np.ndarray, roi: Roi) -> np.ndarray:
@@ -56,6 +63,17 @@ def crop_roi(image: np.ndarray, roi: Roi) -> np.ndarray:
             "was the calibration made for another camera size?"
         )
     return image[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w]
+
+
+def _checked_crop(image: np.ndarray, roi: Roi) -> np.ndarray:
+    """``image`` itself, checked to be a BGR crop the size of the ROI."""
+    check_bgr_image(image)
+    if image.shape[:2] != (roi.h, roi.w):
+        raise InputArrayError(
+            f"cropped frame is {image.shape[1]}x{image.shape[0]}, the calibration's ROI is "
+            f"{roi.w}x{roi.h}"
+        )
+    return image
 
 
 def extract_contour(
@@ -90,16 +108,7 @@ def extract_contour(
     Extraction
     """
     roi = calib.roi
-    if roi_applied:
-        check_bgr_image(image)
-        if image.shape[:2] != (roi.h, roi.w):
-            raise InputArrayError(
-                f"cropped frame is {image.shape[1]}x{image.shape[0]}, the calibration's ROI is "
-                f"{roi.w}x{roi.h}"
-            )
-        crop = image
-    else:
-        crop = crop_roi(image, roi)
+    crop = _checked_crop(image, roi) if roi_applied else crop_roi(image, roi)
     candidates = masker(crop) if masker is not None else lip_mask(crop, calib.thresholds)
     regions = keep_lip_regions(candidates, calib.min_area, calib.max_area)
     if not regions.found:
@@ -115,7 +124,8 @@ class Extractor:
     """The extraction chain for a stream of frames with one calibration.
 
     Builds the threshold lookup table once (under a second), then each call
-    runs :func:`extract_contour` with it.
+    runs :func:`extract_contour` with it, after lighting adaptation
+    (:mod:`lipcap.host.lighting`) when the calibration has a lighting reference.
 
     Parameters
     ----------
@@ -124,17 +134,31 @@ class Extractor:
         Contour points N (even).
     subpixel : bool
         Sub-pixel edge refinement.
+    adapt_lighting : bool
+        Follow lighting changes within the calibrated bounds.
+    lighting_tau_s : float
+        Time constant of the lighting estimate for timestamped frames.
     """
 
-    def __init__(self, calib: LipCalibration, n_points: int = 200, subpixel: bool = True) -> None:
+    def __init__(self, calib: LipCalibration, n_points: int = 200, subpixel: bool = True,
+                 adapt_lighting: bool = True, lighting_tau_s: float = 0.1) -> None:
         if n_points < 4 or n_points % 2:
             raise InputArrayError(f"n_points must be an even number >= 4, got {n_points}")
         self.calib = calib
         self.n_points = n_points
         self.subpixel = subpixel
         self._lut = ThresholdLUT(calib.thresholds)
+        self.lighting = (LightingAdapter(calib.lighting, lighting_tau_s)
+                         if adapt_lighting and calib.lighting is not None else None)
 
-    def __call__(self, image: np.ndarray, roi_applied: bool = False) -> Extraction:
-        """Extract one frame; see :func:`extract_contour`."""
-        return extract_contour(image, self.calib, self.n_points, self.subpixel,
-                               roi_applied, masker=self._lut)
+    def __call__(self, image: np.ndarray, roi_applied: bool = False, t: float | None = None) -> Extraction:
+        """Extract one frame; see :func:`extract_contour`. ``t``: its timestamp (seconds),
+        so the lighting estimate is smoothed over consecutive frames."""
+        if self.lighting is None:
+            return extract_contour(image, self.calib, self.n_points, self.subpixel,
+                                   roi_applied, masker=self._lut)
+        crop = _checked_crop(image, self.calib.roi) if roi_applied else crop_roi(image, self.calib.roi)
+        lit = self.lighting(crop, t)
+        res = extract_contour(lit, self.calib, self.n_points, self.subpixel, True, masker=self._lut)
+        return replace(res, light_gains=tuple(float(g) for g in self.lighting.gains),
+                       light_limited=self.lighting.limited)

@@ -68,13 +68,17 @@ def main_run(args: argparse.Namespace) -> int:
     if mapping is not None and mapping.n_lip != model.n_components:
         raise ConfigError(f"{args.mapping} maps {mapping.n_lip} lip coefficients, {args.model} has "
                           f"{model.n_components}")
-    extractor = Extractor(calib, n_points=model.n_points)
+    extractor = Extractor(calib, n_points=model.n_points, adapt_lighting=not args.fixed_thresholds)
+    if extractor.lighting is None and not args.fixed_thresholds:
+        print(f"lipcap run: {args.calib} has no lighting reference (written before lighting adaptation); "
+              "thresholds stay fixed — recalibrate to follow lighting changes", file=sys.stderr)
     tracker = CoefficientTracker(model.n_components, TrackerConfig(hold_s=args.hold))
     faults = None
     if any((args.drop_every, args.light_sweep, args.stall_at >= 0, args.disconnect_at >= 0)):
         from lipcap.hil_sim.sim_device import Faults
 
-        faults = Faults(drop_every=args.drop_every, light_sweep=args.light_sweep, stall_at=args.stall_at,
+        faults = Faults(drop_every=args.drop_every, light_sweep=args.light_sweep,
+                        light_period_s=args.light_period, light_cycles=args.light_cycles, stall_at=args.stall_at,
                         stall_s=args.stall_s, disconnect_at=args.disconnect_at,
                         reconnect_after_s=args.reconnect_after)
     source, roi_applied = _open_source(args.source, calib, args.fast, faults)
@@ -95,7 +99,7 @@ def main_run(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda s, f: stop.set())
     out = open(args.out, "w") if args.out else None
     stages, e2e = StageTimes(), []
-    n = found = dropped = 0
+    n = found = dropped = light_limited = 0
     last_seq = None
     seq_out = 0
     t_start = time.monotonic()
@@ -117,7 +121,8 @@ def main_run(args: argparse.Namespace) -> int:
                 dropped += frame.seq - last_seq - 1
             last_seq = frame.seq
             t1 = time.perf_counter()
-            res = extractor(frame.image, roi_applied=roi_applied)
+            res = extractor(frame.image, roi_applied=roi_applied, t=frame.timestamp_s)
+            light_limited += res.light_limited
             t2 = time.perf_counter()
             alpha = model.project(res.contour) if res.found else None
             residual = model.residual_px(res.contour) if res.found else 0.0
@@ -146,6 +151,8 @@ def main_run(args: argparse.Namespace) -> int:
             if out is not None:
                 line = {"frame": frame.seq, "timestamp": round(frame.timestamp_s, 6), "found": bool(res.found),
                         "state": pose.state}
+                if res.light_gains is not None:
+                    line["light_gains"] = [round(g, 4) for g in res.light_gains]
                 if pose.alpha is not None:
                     line["coefficients"] = [round(float(v), 5) for v in pose.alpha]
                 if character is not None:
@@ -155,8 +162,11 @@ def main_run(args: argparse.Namespace) -> int:
             if now - t_report >= args.report_every:
                 t_report = now
                 el = now - t_start
+                light = ("" if res.light_gains is None else
+                         " light gains B/G/R " + "/".join(f"{g:.2f}" for g in res.light_gains)
+                         + (f" (beyond calibration in {light_limited} frames)" if light_limited else "") + ";")
                 print(f"lipcap run: {n / el:.1f} fps processed, lips in {found}/{n}, dropped {dropped}, "
-                      f"outliers held {tracker.outliers}; ms p50/p99: {stages.line()}; capture→sent "
+                      f"outliers held {tracker.outliers};{light} ms p50/p99: {stages.line()}; capture→sent "
                       f"p50 {np.percentile(e2e, 50):.1f} p99 {np.percentile(e2e, 99):.1f} ms", file=sys.stderr)
     finally:
         if sender is not None:

@@ -284,9 +284,15 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fast", action="store_true", help="sim: as fast as possible instead of camera rate")
     p.add_argument("--hold", type=float, default=0.5, help="seconds a pose is held when lips are lost")
     p.add_argument("--report-every", type=float, default=2.0, help="seconds between statistics lines")
+    p.add_argument("--fixed-thresholds", action="store_true",
+                   help="do not adapt the colour thresholds to lighting changes (see lipcap/host/lighting.py)")
     f = p.add_argument_group("faults injected by the simulated device (sim: sources)")
     f.add_argument("--drop-every", type=int, default=0, help="drop every k-th frame")
-    f.add_argument("--light-sweep", type=float, default=0.0, help="projector light sweep amplitude")
+    f.add_argument("--light-sweep", type=float, default=0.0,
+                   help="projector light sweep amplitude (gain 1 ± A, with a warm/cool swing)")
+    f.add_argument("--light-period", type=float, default=4.0, help="sweep period, seconds (default 4)")
+    f.add_argument("--light-cycles", type=float, default=0.0,
+                   help="sweep periods, then steady light (default 0: the whole run)")
     f.add_argument("--stall-at", type=int, default=-1, help="stall before this frame …")
     f.add_argument("--stall-s", type=float, default=0.0, help="… for this many seconds")
     f.add_argument("--disconnect-at", type=int, default=-1, help="device drops off at this frame …")

@@ -27,8 +27,8 @@ def test_contour_error_targets(lips):
 def test_extractor_and_function_agree(calibrated):
     lips, result = calibrated
     f = next(generate_sequence(1, seed=303, lips=lips, subject=SUBJECT))
-    a = Extractor(result.calibration)(f.image)
-    b = extract_contour(f.image, result.calibration)
+    a = Extractor(result.calibration, adapt_lighting=False)(f.image)  # the lookup table …
+    b = extract_contour(f.image, result.calibration)  # … and the float thresholds
     np.testing.assert_allclose(a.contour, b.contour)
 
 

@@ -15,6 +15,9 @@ import pytest
 
 from lipcap.cli import main
 from lipcap.hil_sim.recording import bundled_recording, open_recording
+from lipcap.host.calib import LipCalibration
+from lipcap.host.extract import Extractor
+from lipcap.host.frame_source import iter_frames
 from lipcap.link.virtual_pair import VirtualSerialPair
 from lipcap.puppet.gl import DisplayError, headless_context
 from lipcap.puppet.measure import mouth_opening_px
@@ -126,11 +129,21 @@ def test_device_stall_and_reconnect(models, tmp_path):
 
 
 def test_projector_light_sweep(models, tmp_path):
-    """Projector light sweeps ±12 % brightness with a colour swing: lips stay found and the dog
-    keeps following them."""
-    run_err, display_err, log, frames, sent = chain(tmp_path, models, run_args=["--light-sweep", "0.12"])
-    found = np.mean([s["found"] for s in sent])
-    assert found >= 0.95, found
+    """Projector light crosses the face for 4 s: brightness swings ±45 % with a warm/cool colour
+    swing, then the light is steady again. The thresholds follow the light (the calibration's
+    fixed box alone loses the lips in the dim half, see test_lighting.py): the user sees the
+    dog keep speaking through the sweep and after it, without recalibrating."""
+    run_err, display_err, log, frames, sent = chain(
+        tmp_path, models, run_args=["--light-sweep", "0.45", "--light-period", "4", "--light-cycles", "1"])
+    found = np.array([s["found"] for s in sent])
+    assert found.mean() >= 0.95, found.mean()
+    assert found[60:].all()  # steady light again after the sweep
+    gains = np.array([s["light_gains"] for s in sent])
+    assert gains[:60, 1].max() / gains[:60, 1].min() > 2.0  # the correction did follow the sweep …
+    # … and after it is what it is on the same frames with no sweep at all.
+    ex = Extractor(LipCalibration.load(models / "calib.json"))
+    steady = [ex(f.image, t=f.index / 15.0).light_gains for f in iter_frames(open_recording(bundled_recording()).frames_dir)]
+    np.testing.assert_allclose(gains[70:], np.array(steady)[70:], atol=0.03)
     truth = [t["opening"] for t in open_recording(bundled_recording()).truth()]
     pairs = [(opening(p), truth[e["seq"]]) for e, p in zip(log, frames)
              if e["state"] == "tracking" and e["seq"] is not None and e["seq"] < len(truth)]

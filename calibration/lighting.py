@@ -1,0 +1,77 @@
+"""Learn, at calibration, the skin reference and how far lighting adaptation may go.
+
+See :mod:`lipcap.host.lighting` for what happens at run time. Here the labelled
+frames are relit by uniform gains (dimmer and brighter, as a projector or a
+cloud would) and the calibrated box is scored on them twice: as is, and after
+the run-time correction. The range of light in which the corrected box keeps
+its IoU (within ``IOU_DROP`` of the unlit frames) bounds the correction gains;
+the range of the uncorrected box is kept for information.
+"""
+from __future__ import annotations
+
+from typing import Optional, Sequence
+
+import numpy as np
+
+from lipcap.host.calib import Roi
+from lipcap.host.lighting import LightingAdapter, LightingReference, apply_gains, band_mask, skin_band_widths
+from lipcap.host.regions import keep_lip_regions
+from lipcap.host.threshold import HSIThresholds, lip_mask
+
+# Light levels tried, each side of 1 in the order they are walked.
+DIMMER = (0.9, 0.8, 0.7, 0.6, 0.5, 0.45, 0.4, 0.35, 0.3)
+BRIGHTER = (1.1, 1.2, 1.3, 1.45, 1.6, 1.8, 2.0, 2.3, 2.6)
+IOU_DROP = 0.05
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.count_nonzero(a | b)
+    return 1.0 if union == 0 else np.count_nonzero(a & b) / union
+
+
+def learn_lighting(crops: Sequence[np.ndarray], masks: Sequence[np.ndarray], thr: HSIThresholds,
+                   min_area: int, max_area: Optional[int] = None) -> Optional[LightingReference]:
+    """The lighting reference for a calibration, or None when the ROI leaves no skin band.
+
+    Parameters
+    ----------
+    crops : sequence of (h, w, 3) uint8 BGR
+        Calibration frames cropped to the ROI.
+    masks : sequence of (h, w) bool
+        Their lip masks, cropped alike.
+    thr, min_area, max_area
+        The calibrated box and area range.
+    """
+    band = skin_band_widths(crops[0].shape[:2], masks)
+    if not any(band):
+        return None
+    bm = band_mask(crops[0].shape[:2], band)
+    skin = np.median(np.concatenate([c[bm] for c in crops]), axis=0)
+    skin = tuple(float(max(v, 1.0)) for v in skin)
+    wide = LightingReference(skin, band, gain_min=1 / 4, gain_max=4.0)
+
+    def score(light: float, adapt: bool) -> float:
+        vals = []
+        for c, m in zip(crops, masks):
+            lit = apply_gains(c, np.full(3, light)) if light != 1.0 else c
+            if adapt:
+                lit = LightingAdapter(wide, 0.0)(lit)
+            vals.append(_iou(keep_lip_regions(lip_mask(lit, thr), min_area, max_area).mask, m))
+        return float(np.mean(vals))
+
+    base = score(1.0, False)
+
+    def reach(adapt: bool) -> tuple[float, float]:
+        ends = []
+        for side in (DIMMER, BRIGHTER):
+            last = 1.0
+            for light in side:
+                if score(light, adapt) < base - IOU_DROP:
+                    break
+                last = light
+            ends.append(last)
+        return ends[0], ends[1]
+
+    lo, hi = reach(True)
+    return LightingReference(skin, band, gain_min=round(1.0 / hi, 4), gain_max=round(1.0 / lo, 4),
+                             raw_range=reach(False))
