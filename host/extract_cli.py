@@ -6,6 +6,7 @@ import json
 import sys
 from pathlib import Path
 
+import cv2
 from tqdm import tqdm
 
 from lipcap.errors import ConfigError
@@ -14,6 +15,7 @@ from .calib import LipCalibration
 from .extract import Extractor
 from .frame_source import count_frames, iter_frames
 from .shape_model import LipShapeModel
+from .temporal import CoefficientTracker
 
 
 def contour_line(index: int, name: str | None, found: bool, contour=None, error: str | None = None,
@@ -29,33 +31,70 @@ def contour_line(index: int, name: str | None, found: bool, contour=None, error:
     return line
 
 
+def _sequence(path: str, fps: float | None) -> tuple[Path, float]:
+    """The frames to read and their rate: a lipcap recording's own (its frames/ folder),
+    a video's container rate, else ``fps`` (default 30)."""
+    src = Path(path)
+    if (src / "recording.json").is_file():
+        from lipcap.hil_sim.recording import open_recording
+
+        rec = open_recording(src)
+        return rec.frames_dir, fps or rec.fps
+    if fps:
+        return src, fps
+    if src.is_file():
+        cap = cv2.VideoCapture(str(src))
+        rate = cap.get(cv2.CAP_PROP_FPS) if cap.isOpened() else 0.0
+        cap.release()
+        if rate and rate > 0:
+            return src, float(rate)
+    return src, 30.0
+
+
 def main_extract(args: argparse.Namespace) -> int:
     calib = LipCalibration.load(args.calib)
     model = LipShapeModel.load(args.model) if args.model else None
     if model is not None and model.n_points != args.points:
         raise ConfigError(f"{args.model} is a model of {model.n_points}-point contours; "
                           f"use --points {model.n_points}")
-    extractor = Extractor(calib, n_points=args.points)
-    total = count_frames(args.input)
+    source, fps = _sequence(args.input, args.fps)
+    # A sequence is tracked as the live run tracks it: lighting smoothed over frames and, with a
+    # model, the coefficients filtered, outliers held. --independent treats every image alone.
+    extractor = Extractor(calib, n_points=args.points, adapt_lighting=not args.fixed_thresholds)
+    tracker = None if (args.independent or model is None) else CoefficientTracker(model.n_components)
+    total = count_frames(source)
     out = Path(args.out)
     n_found = n_bad = n = 0
     with out.open("w") as fh, tqdm(total=total, unit="frame", file=sys.stderr,
                                    desc="extract", disable=None) as bar:
-        for frame in iter_frames(args.input):
+        for frame in iter_frames(source):
+            t = None if args.independent else frame.index / fps
             if frame.image is None:
                 print(f"lipcap extract: frame {frame.index} ({frame.name or 'video'}): {frame.error}",
                       file=sys.stderr)
                 line = contour_line(frame.index, frame.name, False, error=frame.error)
                 n_bad += 1
+                pose = tracker.update(None, t) if tracker is not None else None
             else:
-                result = extractor(frame.image)
+                result = extractor(frame.image, t=t)
                 coeffs = model.project(result.contour) if (model is not None and result.found) else None
+                pose = None
+                if tracker is not None:
+                    pose = tracker.update(coeffs, t, model.residual_px(result.contour) if result.found else 0.0)
+                    coeffs = pose.alpha
                 line = contour_line(frame.index, frame.name, result.found, result.contour,
                                     coefficients=coeffs)
                 n_found += result.found
+            if pose is not None:
+                line["timestamp"] = round(t, 6)
+                line["state"] = pose.state
+                if pose.alpha is not None and "coefficients" not in line:  # held through a lost frame
+                    line["coefficients"] = [round(float(a), 5) for a in pose.alpha]
             fh.write(json.dumps(line) + "\n")
             n += 1
             bar.update(1)
-    print(f"lipcap extract: {n} frames, lips found in {n_found}, unreadable {n_bad} → {out}",
+    mode = ("independent frames" if args.independent else
+            f"tracked at {fps:g} fps" + (f", outliers held {tracker.outliers}" if tracker else ""))
+    print(f"lipcap extract: {n} frames ({mode}), lips found in {n_found}, unreadable {n_bad} → {out}",
           file=sys.stderr)
     return 0

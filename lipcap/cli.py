@@ -20,11 +20,17 @@ def _add_extract(sub: argparse._SubParsersAction) -> None:
         description="Extract the outer lip contour of each frame and write one JSON line per "
         'frame: {"frame", "file", "found", "contour": [[x, y], ...]} in input-frame pixels.',
     )
-    p.add_argument("input", help="folder of images (sorted by name) or a video file")
+    p.add_argument("input", help="folder of images (sorted by name), a video file or a lipcap recording")
     p.add_argument("--calib", required=True, help="calibration JSON from 'lipcap calibrate thresholds'")
     p.add_argument("--out", required=True, help="output JSON-lines file")
     p.add_argument("--points", type=int, default=200, help="contour points N (even, default 200)")
-    p.add_argument("--model", help='lip shape model: adds "coefficients" (in SDs) to found frames')
+    p.add_argument("--model", help='lip shape model: adds "coefficients" (in SDs): filtered over time, '
+                   'with "state" tracking/held/lost, unless --independent')
+    p.add_argument("--independent", action="store_true",
+                   help="treat every image on its own (no tracking over time); for unrelated stills")
+    p.add_argument("--fps", type=float,
+                   help="frame rate of a folder of images (default: the recording's or video's own, else 30)")
+    p.add_argument("--fixed-thresholds", action="store_true", help="do not adapt the thresholds to lighting")
     p.set_defaults(func=_run("lipcap.host.extract_cli", "main_extract"))
 
 

@@ -54,10 +54,42 @@ def test_shape_model_command_and_report(workdir, capsys):
 def test_extract_adds_coefficients(workdir):
     out = workdir / "o.jsonl"
     assert main(["extract", str(workdir / "keys"), "--calib", str(workdir / "calib.json"),
-                 "--out", str(out), "--model", str(workdir / "lip.npz")]) == 0
+                 "--out", str(out), "--model", str(workdir / "lip.npz"), "--independent"]) == 0
     lines = [json.loads(s) for s in out.read_text().splitlines()]
     assert all(len(ln["coefficients"]) == 3 for ln in lines)
     assert all(np.isfinite(ln["coefficients"]).all() for ln in lines)
+    model = LipShapeModel.load(workdir / "lip.npz")
+    for ln in lines:  # independent stills: each one's own projection, nothing carried over
+        assert "state" not in ln
+        np.testing.assert_allclose(ln["coefficients"], model.project(np.array(ln["contour"])), atol=2e-3)
+
+
+def test_extract_tracks_a_sequence_by_default(workdir, tmp_path):
+    """Over a sequence, extract filters the coefficients and holds the pose through a short gap,
+    as the live run does; --independent does neither."""
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    for k, f in enumerate(sorted((workdir / "frames").glob("*.png"))):
+        img = cv2.imread(str(f))
+        if 30 <= k < 33:  # three frames without lips (a hand in front of the mouth)
+            img[:] = img[5, 5]
+        cv2.imwrite(str(seq / f.name), img)
+    runs = {}
+    for mode in ("tracked", "independent"):
+        out = tmp_path / f"{mode}.jsonl"
+        args = ["extract", str(seq), "--calib", str(workdir / "calib.json"), "--out", str(out),
+                "--model", str(workdir / "lip.npz"), "--fps", "15"]
+        assert main(args + (["--independent"] if mode == "independent" else [])) == 0
+        runs[mode] = [json.loads(s) for s in out.read_text().splitlines()]
+    tracked, independent = runs["tracked"], runs["independent"]
+    gap = tracked[30:33]
+    assert [ln["found"] for ln in gap] == [False] * 3 and [ln["state"] for ln in gap] == ["held"] * 3
+    assert all(ln["coefficients"] == tracked[29]["coefficients"] for ln in gap)
+    assert all("coefficients" not in ln for ln in independent[30:33])
+    assert tracked[40]["state"] == "tracking" and tracked[40]["timestamp"] == round(40 / 15, 6)
+    rough = {m: np.abs(np.diff([ln["coefficients"] for ln in r if ln["found"]], axis=0)).mean()
+             for m, r in runs.items()}
+    assert rough["tracked"] < rough["independent"], rough
 
 
 def test_mapping_command_key_frames_land_on_the_character(workdir, capsys):
