@@ -90,10 +90,15 @@ class SimulatedDevice:
     faults : Faults
     loop : bool
         Start over at the end (a long HIL run).
+    play_fps : float, optional
+        Play an image recording at this rate instead of its own (a 60 Hz camera
+        from a 15 fps recording); timestamps follow the new rate.
     """
 
     def __init__(self, recording, config: PipelineConfig | None = None, timing: str = "fast",
-                 faults: Faults = Faults(), loop: bool = False) -> None:
+                 faults: Faults = Faults(), loop: bool = False, play_fps: float | None = None) -> None:
+        if play_fps is not None and not (0 < play_fps <= 1000):
+            raise ConfigError(f"play_fps must be in (0, 1000], got {play_fps}")
         if timing not in ("recorded", "fast"):
             raise ConfigError(f"timing must be 'recorded' or 'fast', got {timing!r}")
         path = Path(recording)
@@ -125,8 +130,11 @@ class SimulatedDevice:
         if size != tuple(self.config.sensor_size):
             raise ConfigError(f"the recording's frames are {size[0]}x{size[1]}, the pipeline's sensor size "
                               f"is {self.config.sensor_size[0]}x{self.config.sensor_size[1]}")
+        if play_fps is not None and self._depthai_files is not None:
+            raise ConfigError("a DepthAI RecordVideo recording replays at its recorded rate; "
+                              "fps can be changed for image recordings only")
         self.name = f"sim:{path}"
-        self.fps = fps
+        self.fps = float(play_fps or fps)
         self.frame_size = tuple(self.config.output_size)
         self.timing, self.faults, self.loop = timing, faults, loop
         self.errors: list[str] = []
@@ -162,11 +170,14 @@ class SimulatedDevice:
         period = 1.0 / self.fps
         start = time.monotonic()
         sent = 0
+        lap_base = 0  # a looped recording keeps counting frames, as a camera does
         stop = self._halt  # stop() sets it: every wait below ends at once
         self.online.set()
         try:
             while True:
+                lap_frames = 0
                 for frame in iter_frames(self._frames_path):
+                    lap_frames = frame.index + 1
                     if stop.is_set() or not node.isRunning():
                         return
                     k = frame.index
@@ -198,11 +209,12 @@ class SimulatedDevice:
                         ts = dai.Clock.now()
                         if f.jitter_ms:
                             ts += datetime.timedelta(milliseconds=float(rng.uniform(-f.jitter_ms, f.jitter_ms)))
-                        msg = bgr_frame(img, k, ts)
+                        msg = bgr_frame(img, lap_base + k, ts)
                         self._sent += 1
                         node.out.send(msg)
                 if not self.loop:
                     return
+                lap_base += lap_frames
         finally:
             self.finished.set()
 

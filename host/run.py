@@ -19,6 +19,7 @@ from collections import defaultdict
 import numpy as np
 
 from lipcap.errors import ConfigError
+from lipcap.versioned_json import atomic_write
 from lipcap.firmware_pipeline.config import CropRoi, PipelineConfig
 from lipcap.link.codec import (FLAG_FOUND, FLAG_HELD, STATUS_NO_LIPS, STATUS_SHUTDOWN, coeffs, hello,
                                status)
@@ -44,21 +45,40 @@ class StageTimes:
         return ", ".join(f"{k} {np.percentile(v, 50):.2f}/{np.percentile(v, 99):.2f}" for k, v in self.t.items() if v)
 
 
-def _open_source(text: str, calib: LipCalibration, fast: bool, faults=None):
+def _open_source(text: str, calib: LipCalibration, fast: bool, faults=None, play_fps=None, loop=False):
     kind, where = parse_source(text)
     if kind == "sim":
         from lipcap.hil_sim.sim_device import Faults, SimulatedDevice
 
         # No crop in the simulated graph: the host crops the calibration's ROI itself.
-        return SimulatedDevice(where, timing="fast" if fast else "recorded", faults=faults or Faults()), False
-    if faults is not None:
-        raise ConfigError("fault injection (--drop-every, --stall-at, …) is for sim: sources only")
+        return SimulatedDevice(where, timing="fast" if fast else "recorded", faults=faults or Faults(),
+                               loop=loop, play_fps=play_fps), False
+    if faults is not None or play_fps is not None or loop:
+        raise ConfigError("fault injection (--drop-every, --stall-at, …), --sim-fps and --loop are for "
+                          "sim: sources only")
     r = calib.roi
     if r.x % 2 or r.y % 2:
         raise ConfigError("the calibration's ROI origin is odd; the OAK crops on even pixels — recalibrate")
     w, h = calib.frame_size
     config = PipelineConfig(sensor_size=(w, h), roi=CropRoi(r.x, r.y, r.w, r.h), output_size=(r.w, r.h))
     return OakSource(config, where), True
+
+
+def _pct(values, q):
+    return round(float(np.percentile(values, q)), 3) if len(values) else None
+
+
+def run_summary(n, found, dropped, outliers, light_limited, elapsed_s, source, stages, e2e) -> dict:
+    """What ``--stats`` writes at the end of a run: counts, rates, per-stage and end-to-end times."""
+    return {
+        "format": "lipcap.run-stats", "version": 1,
+        "source": source.name, "source_fps": source.fps, "frames": n, "lips_found": found,
+        "dropped": dropped, "outliers_held": outliers, "light_beyond_calibration": light_limited,
+        "seconds": round(elapsed_s, 3), "processed_fps": round(n / elapsed_s, 2),
+        "stage_ms": {k: {"p50": _pct(v, 50), "p99": _pct(v, 99)} for k, v in stages.t.items()},
+        "capture_to_sent_ms": {"p50": _pct(e2e, 50), "p99": _pct(e2e, 99), "max": _pct(e2e, 100)},
+        "damaged_input": list(getattr(source, "errors", [])),
+    }
 
 
 def main_run(args: argparse.Namespace) -> int:
@@ -81,7 +101,7 @@ def main_run(args: argparse.Namespace) -> int:
                         light_period_s=args.light_period, light_cycles=args.light_cycles, stall_at=args.stall_at,
                         stall_s=args.stall_s, disconnect_at=args.disconnect_at,
                         reconnect_after_s=args.reconnect_after)
-    source, roi_applied = _open_source(args.source, calib, args.fast, faults)
+    source, roi_applied = _open_source(args.source, calib, args.fast, faults, args.sim_fps, args.loop)
 
     sender = None
     if args.link:
@@ -157,6 +177,8 @@ def main_run(args: argparse.Namespace) -> int:
                     line["coefficients"] = [round(float(v), 5) for v in pose.alpha]
                 if character is not None:
                     line["character"] = [round(float(v), 5) for v in character]
+                if args.contours and res.found:
+                    line["contour"] = [[round(float(x), 2), round(float(y), 2)] for x, y in res.contour]
                 out.write(json.dumps(line) + "\n")
             now = time.monotonic()
             if now - t_report >= args.report_every:
@@ -181,6 +203,9 @@ def main_run(args: argparse.Namespace) -> int:
     for e in getattr(source, "errors", []):
         print(f"lipcap run: damaged input skipped: {e}", file=sys.stderr)
     el = max(time.monotonic() - t_start, 1e-9)
+    if args.stats:
+        atomic_write(args.stats, json.dumps(run_summary(n, found, dropped, tracker.outliers, light_limited, el,
+                                                        source, stages, e2e), indent=2) + "\n")
     print(f"lipcap run: done: {n} frames ({n / el:.1f} fps), lips in {found}, dropped {dropped}, outliers held "
           f"{tracker.outliers}" + (f"; capture→sent p50 {np.percentile(e2e, 50):.1f} ms, p99 "
                                    f"{np.percentile(e2e, 99):.1f} ms" if e2e else ""), file=sys.stderr)

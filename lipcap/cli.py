@@ -212,9 +212,13 @@ def _add_puppet(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--out", help="with --headless: a folder for PNG frames, or FILE.mp4")
     d.add_argument("--size", default="640x480", help="window or frame size WxH (default 640x480)")
     d.add_argument("--fps", type=float, default=30.0, help="frames per second drawn (default 30)")
+    d.add_argument("--pace", choices=["fixed", "message"], default="fixed",
+                   help="headless: 'fixed' draws at --fps (for a video); 'message' also draws the moment "
+                        "a pose arrives (lowest latency)")
     d.add_argument("--seconds", type=float, help="stop after this long (default: run until stopped)")
     d.add_argument("--screenshot", help="windowed: save the 10th frame as a PNG (for checks)")
-    d.add_argument("--log", help="with --headless: one JSON line per drawn frame (seq shown, state, pose)")
+    d.add_argument("--log", help="with --headless: one JSON line per drawn frame (seq shown, state, pose, "
+                   "latency_ms from capture to pixels for a new pose)")
     d.set_defaults(func=_run("lipcap.puppet.display_cli", "main_display"))
     r = sub.add_parser(
         "render", help="offline animation of the character from JSON lines",
@@ -288,6 +292,10 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="JSON lines per frame")
     p.add_argument("--seconds", type=float, help="stop after this long")
     p.add_argument("--fast", action="store_true", help="sim: as fast as possible instead of camera rate")
+    p.add_argument("--sim-fps", type=float, help="sim: play the recording at this rate (e.g. 60) instead of its own")
+    p.add_argument("--loop", action="store_true", help="sim: start the recording over at its end (a soak)")
+    p.add_argument("--stats", help="write the run's figures (rates, stage and end-to-end times) as JSON here")
+    p.add_argument("--contours", action="store_true", help='--out lines also hold the "contour" points')
     p.add_argument("--hold", type=float, default=0.5, help="seconds a pose is held when lips are lost")
     p.add_argument("--report-every", type=float, default=2.0, help="seconds between statistics lines")
     p.add_argument("--fixed-thresholds", action="store_true",

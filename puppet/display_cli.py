@@ -12,11 +12,13 @@ import argparse
 import json
 import queue
 import signal
+import statistics
 import sys
 import threading
 import time
 
-
+from lipcap.errors import ConfigError
+from lipcap.link.codec import COEFFS
 from lipcap.link.transport import Receiver
 
 from .character import Character, default_character_path
@@ -34,6 +36,8 @@ class LiveState:
         self.receiver = Receiver(url, self._on_message, baudrate=baud,
                                  on_event=lambda k, d: print(f"lipcap display: link {k}: {d}", file=sys.stderr))
         self.shown = 0
+        self.arrived = threading.Event()  # set on each message: a low-latency loop renders at once
+        self.capture_us: int | None = None  # capture timestamp of the newest pose applied by step()
 
     def _on_message(self, msg, t_ns) -> None:
         try:
@@ -41,10 +45,14 @@ class LiveState:
         except queue.Full:  # the renderer stalled: the newest messages matter, drop the oldest
             self._queue.get_nowait()
             self._queue.put_nowait((msg, t_ns))
+        self.arrived.set()
 
     def step(self, now: float):
-        """Apply every waiting message, advance the pose to ``now``; returns (pose, latest arrival ns)."""
+        """Apply every waiting message, advance the pose to ``now``; returns (pose, latest arrival ns).
+        ``capture_us`` is then the newest COEFFS capture timestamp applied (None if none)."""
         latest = None
+        self.capture_us = None
+        self.arrived.clear()
         while True:
             try:
                 msg, t_ns = self._queue.get_nowait()
@@ -52,6 +60,8 @@ class LiveState:
                 break
             self.follower.message(msg, now)
             latest = t_ns
+            if msg.type == COEFFS:
+                self.capture_us = msg.timestamp_us
         stats = self.receiver.decoder.stats
         self.follower.wrong_version(stats.bad_version if stats.frames == 0 else 0)
         pose = self.follower.update(now, self.receiver.connected.is_set(), stats.dropped + stats.seq_gaps)
@@ -73,6 +83,9 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
     from .gl import Offscreen, headless_context
 
     size = parse_size(args.size)
+    if args.pace == "message" and args.out and str(args.out).endswith(".mp4"):
+        raise ConfigError("--pace message draws at irregular times; write PNG frames (--out FOLDER) "
+                          "or use --pace fixed for a video")
     ctx = headless_context()
     scene = PuppetScene(ctx, character)
     target = Offscreen(ctx, size)
@@ -80,7 +93,9 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
     log = open(args.log, "w") if args.log else None
     start = time.monotonic()
     frame = 0
+    latency_ms = []
     tick = threading.Event()
+    next_due = start
     try:
         while not stop.is_set():
             now = time.monotonic() - start
@@ -90,22 +105,37 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
             target.use()
             scene.draw(pose, size)
             st = state.follower.status
+            pixels = target.read()  # read back: the frame's pixels exist now
+            drawn_us = time.monotonic_ns() // 1000
+            entry = {"frame": frame, "t": round(now, 4), "seq": st.last_seq, "state": st.state,
+                     "pose": [round(float(v), 4) for v in pose]}
+            if state.capture_us is not None:  # capture (camera timestamp) → pixels, same steady clock
+                entry["latency_ms"] = round((drawn_us - state.capture_us) / 1e3, 3)
+                latency_ms.append(entry["latency_ms"])
             if sink is not None:
-                sink.write(draw_status(target.read(), st.line(), error=st.error is not None))
+                sink.write(draw_status(pixels, st.line(), error=st.error is not None))
             if log is not None:
-                log.write(json.dumps({"frame": frame, "t": round(now, 4), "seq": st.last_seq,
-                                      "state": st.state, "pose": [round(float(v), 4) for v in pose]}) + "\n")
+                log.write(json.dumps(entry) + "\n")
             frame += 1
-            # Render at the display rate: wait for the next frame time.
-            delay = start + frame / args.fps - time.monotonic()
-            if delay > 0:
-                tick.wait(delay)
+            if args.pace == "message":
+                # Draw as soon as a pose arrives, else at --fps (easing, "no signal").
+                next_due = time.monotonic() + 1.0 / args.fps
+                state.arrived.wait(max(0.0, next_due - time.monotonic()))
+            else:
+                # Render at the display rate: wait for the next frame time.
+                delay = start + frame / args.fps - time.monotonic()
+                if delay > 0:
+                    tick.wait(delay)
     finally:
         if sink is not None:
             sink.close()
         if log is not None:
             log.close()
-    print(f"lipcap display: {frame} frames; {state.follower.status.line()}", file=sys.stderr)
+    lat = ""
+    if latency_ms:
+        lat = (f"; capture→pixels p50 {statistics.median(latency_ms):.1f} ms, "
+               f"max {max(latency_ms):.1f} ms over {len(latency_ms)} new poses")
+    print(f"lipcap display: {frame} frames{lat}; {state.follower.status.line()}", file=sys.stderr)
     return 0
 
 

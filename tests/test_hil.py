@@ -3,10 +3,7 @@ simulated device (DepthAI graph in dai.Pipeline(False)) → lipcap run → pty s
 baud → lipcap display (another process, rendering headless).
 
 Each scenario says what the user sees on the lab monitor."""
-import json
 import shutil
-import subprocess
-import sys
 import threading
 
 import cv2
@@ -18,7 +15,7 @@ from lipcap.hil_sim.recording import bundled_recording, open_recording
 from lipcap.host.calib import LipCalibration
 from lipcap.host.extract import Extractor
 from lipcap.host.frame_source import iter_frames
-from lipcap.link.virtual_pair import VirtualSerialPair
+from lipcap.live import run_chain
 from lipcap.puppet.gl import DisplayError, headless_context
 from lipcap.puppet.measure import mouth_opening_px
 
@@ -38,29 +35,10 @@ def models(tmp_path_factory):
 
 def chain(tmp_path, models, recording=None, run_args=(), display_seconds=11.0, during=None):
     """Run display + run over a virtual serial pair; returns (run, display stderr, log, frames, sent)."""
-    recording = recording or bundled_recording()
-    with VirtualSerialPair(115200) as pair:
-        display = subprocess.Popen(
-            [sys.executable, "-m", "lipcap.cli", "display", "--headless", "--link", pair.b_path,
-             "--seconds", str(display_seconds), "--fps", "30", "--size", "320x240",
-             "--out", str(tmp_path / "frames"), "--log", str(tmp_path / "display.jsonl")],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        run = subprocess.Popen(
-            [sys.executable, "-m", "lipcap.cli", "run", "--source", f"sim:{recording}",
-             "--calib", str(models / "calib.json"), "--model", str(models / "lip_model.npz"),
-             "--mapping", str(models / "mapping.json"), "--link", pair.a_path,
-             "--out", str(tmp_path / "run.jsonl"), *run_args],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        if during is not None:
-            during(pair)
-        _, run_err = run.communicate(timeout=120)
-        _, display_err = display.communicate(timeout=60)
-    assert run.returncode == 0, run_err
-    assert display.returncode == 0, display_err
-    log = [json.loads(s) for s in (tmp_path / "display.jsonl").read_text().splitlines()]
-    frames = sorted((tmp_path / "frames").glob("*.png"))
-    sent = [json.loads(s) for s in (tmp_path / "run.jsonl").read_text().splitlines()]
-    return run_err, display_err, log, frames, sent
+    out = run_chain(models, tmp_path, recording or bundled_recording(), run_args=run_args,
+                    display_args=["--fps", "30", "--size", "320x240", "--out", str(tmp_path / "frames")],
+                    display_seconds=display_seconds, during=during, timeout_s=120)
+    return out.run_stderr, out.display_stderr, out.display_log, out.frames, out.run_lines
 
 
 def opening(path):

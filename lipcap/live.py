@@ -1,0 +1,166 @@
+"""The live chain as a user runs it, without hardware: ``lipcap display`` and ``lipcap run``, two
+processes joined by a virtual serial cable (two real ptys paced at the baud rate).
+
+simulated device (DepthAI graph, ``dai.Pipeline(False)``) → ``lipcap run`` → pty → ``lipcap display``
+
+:func:`run_chain` starts both, optionally samples their CPU time and memory from ``/proc``, and
+collects what each wrote. ``lipcap demo``, ``lipcap bench e2e`` and the HIL tests all use it.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+from lipcap.errors import LipcapError
+from lipcap.link.virtual_pair import VirtualSerialPair
+
+# The files ``lipcap demo`` writes and a chain reads (calibration, lip model, mapping).
+CALIB, LIP_MODEL, MAPPING = "calib.json", "lip_model.npz", "mapping.json"
+
+
+class ChainError(LipcapError):
+    """One of the chain's processes failed; the message holds the end of its stderr."""
+
+
+@dataclass(frozen=True)
+class ProcessSample:
+    """CPU time (user + system, seconds) and resident memory (KiB) of a process at time ``t``."""
+
+    t: float
+    cpu_s: float
+    rss_kib: int
+
+
+def sample_process(pid: int) -> Optional[ProcessSample]:
+    """Read ``/proc/PID``; None when the process has gone (or this is not Linux)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2 :].split()  # after "pid (comm) "
+    ticks = os.sysconf("SC_CLK_TCK")
+    cpu = (int(fields[11]) + int(fields[12])) / ticks  # utime, stime
+    rss = next((int(line.split()[1]) for line in status.splitlines() if line.startswith("VmRSS:")), 0)
+    return ProcessSample(time.monotonic(), cpu, rss)
+
+
+@dataclass
+class ChainOutput:
+    """What both processes left: stderr text, ``run --out`` lines, the display's frame log, the
+    drawn frames (PNG paths), ``run --stats`` and the /proc samples of each process."""
+
+    run_stderr: str
+    display_stderr: str
+    run_lines: list
+    display_log: list
+    frames: list
+    run_stats: Optional[dict]
+    samples: dict = field(default_factory=dict)
+
+
+def _tail(path: Path, n: int = 2000) -> str:
+    text = path.read_text(errors="replace") if path.exists() else ""
+    return text[-n:]
+
+
+def _json_lines(path: Path) -> list:
+    if not path.exists():
+        return []
+    return [json.loads(s) for s in path.read_text().splitlines() if s.strip()]
+
+
+def _cli() -> list[str]:
+    return [sys.executable, "-m", "lipcap.cli"]
+
+
+def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_args: Sequence[str] = (),
+              display_args: Sequence[str] = (), display_seconds: Optional[float] = None,
+              headless: bool = True, baud: int = 115200,
+              during: Optional[Callable[[VirtualSerialPair], None]] = None,
+              sample_every_s: Optional[float] = None, timeout_s: float = 900.0,
+              grace_s: float = 1.0) -> ChainOutput:
+    """Run display + run over a virtual serial pair until the run ends.
+
+    Parameters
+    ----------
+    models : folder with ``calib.json``, ``lip_model.npz`` and ``mapping.json``
+    workdir : folder for both processes' outputs (``run.jsonl``, ``display.jsonl``, ``frames/``, stderr)
+    recording : what the simulated device plays
+    run_args, display_args : extra options for ``lipcap run`` / ``lipcap display``
+    display_seconds : the display's ``--seconds``; None: it is stopped (SIGTERM) ``grace_s``
+        after the run has ended, so it shows the run's "shutting down"
+    headless : render offscreen (else a window opens: needs a screen)
+    during : called with the pair once both processes started (unplug/replug the cable)
+    sample_every_s : sample both processes' CPU and RSS this often
+
+    Raises
+    ------
+    ChainError
+        If a process exits with an error or does not finish in ``timeout_s``.
+    """
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    run_err, display_err = workdir / "run.stderr", workdir / "display.stderr"
+    samples: dict[str, list[ProcessSample]] = {"run": [], "display": []}
+    with VirtualSerialPair(baud) as pair, run_err.open("w") as run_fh, display_err.open("w") as disp_fh:
+        display_cmd = [*_cli(), "display", "--link", pair.b_path, "--baud", str(baud), *display_args]
+        if headless:
+            display_cmd += ["--headless", "--log", str(workdir / "display.jsonl")]
+        if display_seconds is not None:
+            display_cmd += ["--seconds", str(display_seconds)]
+        run_cmd = [*_cli(), "run", "--source", f"sim:{recording}", "--calib", str(models / CALIB),
+                   "--model", str(models / LIP_MODEL), "--mapping", str(models / MAPPING),
+                   "--link", pair.a_path, "--baud", str(baud), "--out", str(workdir / "run.jsonl"),
+                   "--stats", str(workdir / "run_stats.json"), *run_args]
+        # stderr goes to files: a long soak prints more than a pipe holds.
+        display = subprocess.Popen(display_cmd, stdin=subprocess.DEVNULL, stdout=disp_fh, stderr=disp_fh)
+        run = subprocess.Popen(run_cmd, stdin=subprocess.DEVNULL, stdout=run_fh, stderr=run_fh)
+        try:
+            if during is not None:
+                during(pair)
+            deadline = time.monotonic() + timeout_s
+            while True:
+                if sample_every_s:
+                    for name, proc in (("run", run), ("display", display)):
+                        s = sample_process(proc.pid)
+                        if s is not None and proc.poll() is None:
+                            samples[name].append(s)
+                try:
+                    run.wait(timeout=sample_every_s or max(1.0, deadline - time.monotonic()))
+                    break
+                except subprocess.TimeoutExpired:
+                    if time.monotonic() > deadline:
+                        raise ChainError(f"lipcap run did not finish in {timeout_s:g} s:\n{_tail(run_err)}")
+            try:
+                display.wait(timeout=(display_seconds + 60.0) if display_seconds is not None else grace_s)
+            except subprocess.TimeoutExpired:
+                display.send_signal(signal.SIGTERM)  # the display's clean stop (flushes its video)
+                display.wait(timeout=60.0)
+        finally:
+            for proc in (run, display):
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+    if run.returncode != 0:
+        raise ChainError(f"lipcap run exited with {run.returncode}:\n{_tail(run_err)}")
+    if display.returncode != 0:
+        raise ChainError(f"lipcap display exited with {display.returncode}:\n{_tail(display_err)}")
+    stats_path = workdir / "run_stats.json"
+    frames_dir = workdir / "frames"
+    return ChainOutput(
+        run_stderr=run_err.read_text(errors="replace"),
+        display_stderr=display_err.read_text(errors="replace"),
+        run_lines=_json_lines(workdir / "run.jsonl"),
+        display_log=_json_lines(workdir / "display.jsonl"),
+        frames=sorted(frames_dir.glob("*.png")) if frames_dir.is_dir() else [],
+        run_stats=json.loads(stats_path.read_text()) if stats_path.exists() else None,
+        samples=samples,
+    )
