@@ -226,7 +226,7 @@ def _add_puppet(sub: argparse._SubParsersAction) -> None:
         "with \"found\": false shows the held/neutral pose as the display would). --out DIR writes "
         "numbered PNGs, FILE.mp4 a video, frame-accurate to the lines' timestamps "
         "(\"timestamp_us\", else the line index at --fps).")
-    r.add_argument("input", help="JSON lines (lipcap demo's contours.jsonl, lipcap run --out)")
+    r.add_argument("input", help="JSON lines with \"character\" (lipcap run --out, e.g. lipcap-demo/live/run.jsonl)")
     r.add_argument("--out", required=True, help="FILE.mp4 or a folder")
     r.add_argument("--size", default="640x480")
     r.add_argument("--fps", type=float, default=15.0)
@@ -318,14 +318,17 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
         help="the embedded default: run on the bundled recording (no OAK needed)",
-        description="Run lipcap on the bundled synthetic recording with no OAK attached. "
-        "At this stage of the project it runs the host extraction chain only (no serial link "
-        "or puppet yet): it calibrates thresholds from the recording's first masks, extracts "
-        "every frame, measures the error against the true contours, and writes overlay images, "
-        "the JSON lines and a summary into DIR.",
+        description="Run lipcap on the bundled synthetic recording with no OAK attached: calibrate "
+        "(thresholds, lip shape model, mapping onto the dog) from the recording, then run it live — "
+        "simulated device → lipcap run → pty serial link at 115200 baud → lipcap display in another "
+        "process. Without a screen the display renders headless and DIR gets side_by_side.mp4 "
+        "(input frame with its contour | the puppet); with a screen the window opens. Rates and "
+        "latency are printed and written to DIR/summary.json.",
     )
     p.add_argument("--out", default="lipcap-demo", help="output folder (default ./lipcap-demo)")
     p.add_argument("--recording", help="a recording folder instead of the bundled one")
+    p.add_argument("--headless", action="store_true",
+                   help="render headless and write the video even when a screen is available")
     p.set_defaults(func=_run("lipcap.demo", "main_demo"))
 
 

@@ -1,21 +1,24 @@
-"""``lipcap demo``: the embedded default, run on the bundled recording with no OAK.
+"""``lipcap demo``: the embedded default, the whole product on the bundled recording, no OAK.
 
-At this stage of the project this is the host side alone (no DepthAI graph,
-serial link or puppet display yet):
-
-1. calibrate thresholds on a few of the recording's masks;
-2. extract the outer contour of every frame and score it against the true
-   outlines (on the frames not used for calibration);
-3. fit the lip shape model on the extracted contours;
-4. fit the mapping onto the bundled dog from the recording's key frames;
-5. write what a person wants to look at into the output folder.
+1. **Calibrate** from the recording (what a user does once per speaker): thresholds from
+   a dozen of its lip masks, the lip shape model from every frame's contour (contour
+   error scored against the true outlines on the frames not used for calibration), the
+   mapping onto the bundled dog from the recording's key frames.
+2. **Run live**: the simulated device plays the recording through its DepthAI graph into
+   ``lipcap run``, which sends the dog's coefficients over a pty serial link at 115200
+   baud to ``lipcap display`` in another process (:func:`lipcap.live.run_chain`). With
+   no screen the display renders headless and the demo writes ``side_by_side.mp4``
+   (the input frame with its extracted contour | the puppet as drawn); with a screen the
+   window opens instead.
+3. **Summarise** rates and latency (printed, and ``summary.json``).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
 import sys
-import time
 from pathlib import Path
 
 import cv2
@@ -29,9 +32,9 @@ from lipcap.calibration.shape_report import shape_report
 from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
 from lipcap.hil_sim.recording import bundled_recording, open_recording
 from lipcap.host.extract import Extractor
-from lipcap.host.extract_cli import contour_line
 from lipcap.host.frame_source import iter_frames, list_images, read_image
 from lipcap.host.metrics import contour_error
+from lipcap.live import CALIB, LIP_MODEL, MAPPING, drawn_frames, opening_pairs, run_chain
 from lipcap.puppet.character import Character, default_character_path
 
 from .overlay import overlay
@@ -86,38 +89,111 @@ def _plot_coefficients(path, alphas, characters, opening, found_idx):
     plt.close(fig)
 
 
-def _side_by_side(out, rec, results, by_index, characters, character, truth) -> str:
-    """Write side_by_side.mp4 (the frame with its contour | the dog); a reason when it cannot."""
-    if characters is None:
-        return "no mapping (the recording has no key frames)"
-    from lipcap.puppet.gl import DisplayError, Offscreen, headless_context
-    from lipcap.puppet.scene import PuppetScene
-
-    try:
-        ctx = headless_context()
-    except DisplayError as exc:
-        return str(exc)
-    scene = PuppetScene(ctx, character)
+def _side_by_side(out: Path, live, files, truth, fps: float) -> int:
+    """side_by_side.mp4 from the live run: the puppet as drawn beside the source frame whose pose
+    it shows, with that frame's extracted contour. The display draws whenever a pose arrives, so
+    its frames are resampled onto a steady ``fps`` clock by their draw times.
+    Returns the number of video frames written."""
+    drawn = list(drawn_frames(live))
+    if not drawn:
+        return 0
     writer = None
-    pose = character.neutral_coefficients
-    for frame, res in results:
-        if res is None:
+    n = 0
+    i = -1
+    source = puppet = None
+    for k in range(int(drawn[-1][0]["t"] * fps) + 1):
+        t = k / fps
+        moved = False
+        while i + 1 < len(drawn) and drawn[i + 1][0]["t"] <= t:
+            i += 1
+            moved = True
+            line = drawn[i][2]
+            if line is not None:
+                j = line["frame"] % len(files)
+                contour = np.array(line["contour"]) if "contour" in line else None
+                source = overlay(read_image(files[j]), contour, truth.get(files[j].name), scale=2,
+                                 label=f"frame {j}  {line['state']}")
+        if i < 0:
             continue
-        k = by_index.get(frame.index)
-        if k is not None:
-            pose = characters[k]
-        left = overlay(frame.image, res.contour, truth.get(frame.name), scale=2, label=f"frame {frame.index}")
-        size = (left.shape[1], left.shape[0])
+        if moved:
+            puppet = cv2.imread(str(drawn[i][1]))
+        left = source if source is not None else np.zeros_like(puppet)  # nothing shown yet
+        right = puppet if puppet.shape[:2] == left.shape[:2] else cv2.resize(puppet, (left.shape[1], left.shape[0]))
         if writer is None:
-            target = Offscreen(ctx, size)
-            writer = cv2.VideoWriter(str(out / "side_by_side.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
-                                     rec.fps, (2 * size[0], size[1]))
-        target.use()
-        scene.draw(pose, size)
-        writer.write(np.hstack([left, cv2.cvtColor(target.read(), cv2.COLOR_RGB2BGR)]))
+            writer = cv2.VideoWriter(str(out / "side_by_side.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                                     (2 * left.shape[1], left.shape[0]))
+        writer.write(np.hstack([left, right]))
+        n += 1
     if writer is not None:
         writer.release()
-    return "side_by_side.mp4"
+    return n
+
+
+def _calibrate_all(rec, out: Path, files, truth, opening):
+    """Step 1: calibration, shape model and mapping from the recording; writes them into ``out``.
+    Returns (model, mapping, a dict of figures for the summary)."""
+    result, calib_idx = _calibrate(rec, files)
+    calib = result.calibration
+    calib.save(out / CALIB)
+    print(f"calibrated on {len(calib_idx)} frames: mean IoU {calib.mean_iou:.3f}", file=sys.stderr)
+    extractor = Extractor(calib)
+    results, errors, sheet = [], [], []
+    for frame in tqdm(iter_frames(rec.frames_dir), total=len(files), unit="frame",
+                      file=sys.stderr, desc="calibrate", disable=None):
+        if frame.image is None:
+            continue
+        res = extractor(frame.image, t=frame.index / rec.fps)
+        results.append((frame, res))
+        true = truth.get(frame.name)
+        err = None
+        if res.found and true is not None and frame.index not in calib_idx:
+            err = contour_error(res.contour, true)
+            errors.append(err)
+        if frame.index % max(1, len(files) // 6) == 3 and len(sheet) < 6:  # held-out frames
+            label = f"frame {frame.index}" + (f"  error {err:.2f} px" if err is not None else "")
+            sheet.append(overlay(frame.image, res.contour, true, scale=2, label=label))
+    if sheet:
+        while len(sheet) % 3:
+            sheet.append(np.zeros_like(sheet[0]))
+        cv2.imwrite(str(out / "overlay.png"), np.vstack([np.hstack(sheet[i : i + 3]) for i in range(0, len(sheet), 3)]))
+
+    found = [(f, r) for f, r in results if r.found]
+    found_idx = np.array([f.index for f, _ in found])
+    contours = np.stack([r.contour for _, r in found])
+    model = fit_shape_model(contours, calib, n_components=LIP_COMPONENTS, source=str(rec.path))
+    model.save(out / LIP_MODEL)
+    shape_report(model, out / "lip_model.png")
+    alphas = model.project_many(contours)
+    character = Character.load(default_character_path())
+    mapping = _fit_mapping(rec, extractor, model, character)
+    characters = None
+    if mapping is not None:
+        mapping.save(out / MAPPING)
+        characters = np.stack([mapping.apply(a) for a in alphas])
+    _plot_coefficients(out / "coefficients.png", alphas, characters, opening, found_idx)
+    e = np.asarray(errors)
+    figures = {
+        "calibration_frames": len(calib_idx),
+        "calibration_mean_iou": round(float(calib.mean_iou), 4),
+        "lighting_follows": None if calib.lighting is None else
+        [round(1 / calib.lighting.gain_max, 3), round(1 / calib.lighting.gain_min, 3)],
+        "lips_found": len(found),
+        "scored_frames": int(e.size),
+        "contour_error_px": {"median": _r(np.median(e)) if e.size else None,
+                             "p95": _r(np.percentile(e, 95)) if e.size else None,
+                             "max": _r(e.max()) if e.size else None},
+        "lip_model_explained_variance": [_r(v) for v in model.explained_variance_ratio[:LIP_COMPONENTS]],
+        "mapping_key_residual_sd": None if mapping is None else [round(v, 3) for v in mapping.meta["residual"]],
+    }
+    return model, mapping, figures
+
+
+def _r(v, nd=4):
+    return round(float(v), nd)
+
+
+def _screen() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def main_demo(args: argparse.Namespace) -> int:
@@ -129,107 +205,75 @@ def main_demo(args: argparse.Namespace) -> int:
     truth = {t["file"]: t["outline"] for t in truth_lines}
     opening = np.array([t.get("opening", np.nan) for t in truth_lines], dtype=float)
 
-    result, calib_idx = _calibrate(rec, files)
-    calib = result.calibration
-    calib.save(out / "calib.json")
-    print(f"calibrated on {len(calib_idx)} frames: mean IoU {calib.mean_iou:.3f}", file=sys.stderr)
-
-    extractor = Extractor(calib)
-    results, errors, times, sheet = [], [], [], []
-    writer = None
-    for frame in tqdm(iter_frames(rec.frames_dir), total=len(files), unit="frame",
-                      file=sys.stderr, desc="demo", disable=None):
-        if frame.image is None:
-            results.append((frame, None))
-            continue
-        t0 = time.perf_counter()
-        res = extractor(frame.image)
-        times.append(time.perf_counter() - t0)
-        results.append((frame, res))
-        true = truth.get(frame.name)
-        err = None
-        if res.found and true is not None and frame.index not in calib_idx:
-            err = contour_error(res.contour, true)
-            errors.append(err)
-        label = f"frame {frame.index}" + (f"  error {err:.2f} px" if err is not None else "")
-        if not res.found:
-            label += "  no lips"
-        img = overlay(frame.image, res.contour, true, scale=2, label=label)
-        if writer is None:
-            h, w = img.shape[:2]
-            writer = cv2.VideoWriter(str(out / "overlay.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), rec.fps, (w, h))
-        writer.write(img)
-        if frame.index % max(1, len(files) // 6) == 3 and len(sheet) < 6:  # held-out frames
-            sheet.append(img)
-    if writer is not None:
-        writer.release()
-    if sheet:
-        while len(sheet) % 3:
-            sheet.append(np.zeros_like(sheet[0]))
-        cv2.imwrite(str(out / "overlay.png"), np.vstack([np.hstack(sheet[i : i + 3]) for i in range(0, len(sheet), 3)]))
-
-    # Shape model and mapping onto the dog.
-    found = [(f, r) for f, r in results if r is not None and r.found]
-    found_idx = np.array([f.index for f, _ in found])
-    contours = np.stack([r.contour for _, r in found])
-    model = fit_shape_model(contours, calib, n_components=LIP_COMPONENTS, source=str(rec.path))
-    model.save(out / "lip_model.npz")
-    shape_report(model, out / "lip_model.png")
-    alphas = model.project_many(contours)
-    character = Character.load(default_character_path())
-    mapping = _fit_mapping(rec, extractor, model, character)
-    characters = None
-    if mapping is not None:
-        mapping.save(out / "mapping.json")
-        characters = np.stack([mapping.apply(a) for a in alphas])
-    by_index = {int(i): k for k, i in enumerate(found_idx)}
-    with (out / "contours.jsonl").open("w") as fh:
-        for frame, res in results:
-            if res is None:
-                fh.write(json.dumps(contour_line(frame.index, frame.name, False, error=frame.error)) + "\n")
-                continue
-            k = by_index.get(frame.index)
-            line = contour_line(frame.index, frame.name, res.found, res.contour,
-                                coefficients=None if k is None else alphas[k])
-            if k is not None and characters is not None:
-                line["character"] = [round(float(v), 5) for v in characters[k]]
-            fh.write(json.dumps(line) + "\n")
-    _plot_coefficients(out / "coefficients.png", alphas, characters, opening, found_idx)
-    puppet_note = _side_by_side(out, rec, results, by_index, characters, character, truth)
-    r_open = None
-    if characters is not None and np.isfinite(opening).all():
-        r_open = float(np.corrcoef(characters[:, 0], opening[found_idx])[0, 1])
-
-    e = np.asarray(errors)
-    t = np.asarray(times) * 1e3
-    summary = {
-        "recording": str(rec.path),
-        "frames": len(files),
-        "lips_found": len(found),
-        "calibration_frames": len(calib_idx),
-        "calibration_mean_iou": round(float(calib.mean_iou), 4),
-        "scored_frames": int(e.size),
-        "contour_error_px": {"median": round(float(np.median(e)), 4) if e.size else None,
-                             "p95": round(float(np.percentile(e, 95)), 4) if e.size else None,
-                             "max": round(float(e.max()), 4) if e.size else None},
-        "lip_model_explained_variance": [round(float(v), 4) for v in model.explained_variance_ratio[:LIP_COMPONENTS]],
-        "mapping_key_residual_sd": None if mapping is None else [round(v, 3) for v in mapping.meta["residual"]],
-        "pearson_r_dog_jaw_vs_true_opening": None if r_open is None else round(r_open, 4),
-        "host_ms_per_frame": {"median": round(float(np.median(t)), 3) if t.size else None,
-                              "p99": round(float(np.percentile(t, 99)), 3) if t.size else None},
-        "puppet_video": puppet_note,
-        "stage": "offline: frames are read from files and the puppet is rendered from the mapped "
-                 "coefficients; the live chain through the simulated device and a pty is not joined yet",
-    }
+    model, mapping, figures = _calibrate_all(rec, out, files, truth, opening)
+    summary = {"recording": str(rec.path), "frames": len(files), "calibration": figures}
+    if mapping is None:
+        summary["live"] = "skipped: the recording has no key frames to map the dog from"
+        print("live run skipped: the recording has no key frames (keys/) to fit the mapping onto the dog")
+    else:
+        headless = args.headless or not _screen()
+        display_fps = 2 * rec.fps  # between poses the puppet is drawn at twice the camera rate
+        live_dir = out / "live"
+        shutil.rmtree(live_dir, ignore_errors=True)
+        print(f"live: simulated device → lipcap run → pty serial 115200 baud → lipcap display "
+              f"({'headless' if headless else 'window'}) …", file=sys.stderr)
+        live = run_chain(out, live_dir, rec.path, run_args=["--contours"],
+                         display_args=["--pace", "message", "--fps", f"{display_fps:g}", "--size", "640x480",
+                                       "--out", str(live_dir / "frames")] if headless else ["--fps", "60"],
+                         headless=headless)
+        summary["live"] = _live_figures(live, opening, display_fps, headless)
+        if headless:
+            n = _side_by_side(out, live, files, truth, display_fps)
+            summary["live"]["side_by_side_frames"] = n
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"frames {summary['frames']}, lips found in {len(found)}; contour error on {e.size} held-out "
-          f"frames: median {summary['contour_error_px']['median']} px, p95 "
-          f"{summary['contour_error_px']['p95']} px; host time median "
-          f"{summary['host_ms_per_frame']['median']} ms/frame (this process, not a benchmark)")
-    if r_open is not None:
-        print(f"lip model explains {', '.join(f'{100 * v:.1f} %' for v in summary['lip_model_explained_variance'])}; "
-              f"the dog's first coefficient follows the true lip opening with Pearson r = {r_open:.3f}")
-    print(f"wrote {out}/side_by_side.mp4, overlay.mp4, overlay.png, coefficients.png, lip_model.png, "
-          "contours.jsonl, calib.json, lip_model.npz, mapping.json, summary.json"
-          if puppet_note == "side_by_side.mp4" else f"puppet video skipped: {puppet_note}")
+    _print_summary(out, summary)
     return 0
+
+
+def _live_figures(live, opening, display_fps: float, headless: bool) -> dict:
+    st = live.run_stats or {}
+    lat = np.array([e["latency_ms"] for e in live.display_log if "latency_ms" in e])
+    fig = {
+        "display": "headless (EGL)" if headless else "window",
+        "source_fps": st.get("source_fps"),
+        "processed_fps": st.get("processed_fps"),
+        "frames": st.get("frames"),
+        "lips_found": st.get("lips_found"),
+        "dropped": st.get("dropped"),
+        "capture_to_sent_ms": st.get("capture_to_sent_ms"),
+        "stage_ms": st.get("stage_ms"),
+        "display_frames": len(live.display_log),
+        "display_fps_target": display_fps,
+        # The display draws each pose as it arrives; pixels = after the frame is read back.
+        "capture_to_pixels_ms": {"p50": _r(np.median(lat), 2), "p99": _r(np.percentile(lat, 99), 2)}
+        if lat.size else None,
+        "non_finite_on_wire": int(sum(not np.all(np.isfinite(line.get("character", [0])))
+                                      for line in live.run_lines)),
+    }
+    if headless and np.isfinite(opening).all():
+        rendered, true = opening_pairs(live, opening)
+        if rendered.size > 2:
+            fig["pearson_r_rendered_mouth_vs_true_opening"] = _r(np.corrcoef(rendered, true)[0, 1])
+    return fig
+
+
+def _print_summary(out: Path, summary: dict) -> None:
+    c = summary["calibration"]
+    print(f"calibration: {c['calibration_frames']} masked frames (IoU {c['calibration_mean_iou']}); contour "
+          f"error on {c['scored_frames']} held-out frames median {c['contour_error_px']['median']} px, p95 "
+          f"{c['contour_error_px']['p95']} px; lip model explains "
+          + ", ".join(f"{100 * v:.1f} %" for v in c["lip_model_explained_variance"]))
+    live = summary["live"]
+    if isinstance(live, dict):
+        cs, cp = live["capture_to_sent_ms"] or {}, live["capture_to_pixels_ms"] or {}
+        print(f"live ({live['display']}): {live['frames']} frames at {live['processed_fps']} fps "
+              f"(source {live['source_fps']:g} fps), lips in {live['lips_found']}, dropped {live['dropped']}; "
+              f"capture→sent p50 {cs.get('p50')} / p99 {cs.get('p99')} ms; capture→pixels p50 {cp.get('p50')} / "
+              f"p99 {cp.get('p99')} ms (drawn as each pose arrives)")
+        if "pearson_r_rendered_mouth_vs_true_opening" in live:
+            print(f"the dog's mouth, measured in the rendered frames, follows the true lip opening: "
+                  f"Pearson r = {live['pearson_r_rendered_mouth_vs_true_opening']:.3f}")
+        if "side_by_side_frames" in live:
+            print(f"wrote {out / 'side_by_side.mp4'} ({live['side_by_side_frames']} frames: input | puppet)")
+    print(f"wrote {out}/summary.json, calib.json, lip_model.npz, mapping.json, overlay.png, coefficients.png, "
+          f"lip_model.png, live/ (run.jsonl, display.jsonl, frames/)")

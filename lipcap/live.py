@@ -164,3 +164,29 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
         run_stats=json.loads(stats_path.read_text()) if stats_path.exists() else None,
         samples=samples,
     )
+
+
+def drawn_frames(out: ChainOutput):
+    """``(display log entry, frame path, run line)`` for each frame the display drew; the run line
+    is None unless the frame shows a tracked pose.
+
+    COEFFS messages are numbered by processed frame, one ``run --out`` line each, so the
+    sequence number a frame shows indexes the run's lines (and through them the source frame).
+    """
+    for entry, path in zip(out.display_log, out.frames):
+        seq = entry.get("seq")
+        tracked = entry["state"] == "tracking" and seq is not None and seq < len(out.run_lines)
+        yield entry, path, (out.run_lines[seq] if tracked else None)
+
+
+def opening_pairs(out: ChainOutput, true_opening: Sequence[float]):
+    """Rendered mouth opening (px, measured in each drawn frame) beside the true lip opening of the
+    source frame it shows; two arrays of equal length."""
+    import numpy as np
+
+    from lipcap.puppet.measure import frame_opening_px
+
+    pairs = [(frame_opening_px(path), true_opening[line["frame"] % len(true_opening)])
+             for _, path, line in drawn_frames(out) if line is not None]
+    arr = np.array(pairs, dtype=float).reshape(-1, 2)
+    return arr[:, 0], arr[:, 1]

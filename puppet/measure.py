@@ -23,3 +23,15 @@ def mouth_opening_px(rgb: np.ndarray, band: int = 5) -> float:
         ref = np.asarray(colour, np.float32) * 255
         inside |= np.linalg.norm(cols - ref, axis=2) < 40
     return float(inside.sum(axis=0).mean())
+
+
+def frame_opening_px(path) -> float:
+    """:func:`mouth_opening_px` of a frame the display wrote (BGR PNG, status line along the bottom)."""
+    import cv2
+
+    from .output import STATUS_BAR_PX
+
+    bgr = cv2.imread(str(path))
+    if bgr is None:
+        raise FileNotFoundError(f"{path}: not a readable image")
+    return mouth_opening_px(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)[:-STATUS_BAR_PX])

@@ -19,11 +19,14 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+STATUS_BAR_PX = 24  # height of the status line drawn along the bottom of each frame
+
+
 def draw_status(rgb: np.ndarray, text: str, error: bool = False) -> np.ndarray:
     """The status line along the bottom of an RGB frame (returns a BGR copy for writing)."""
     bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
     h, w = bgr.shape[:2]
-    cv2.rectangle(bgr, (0, h - 24), (w, h), (40, 40, 40) if not error else (20, 20, 150), -1)
+    cv2.rectangle(bgr, (0, h - STATUS_BAR_PX), (w, h), (40, 40, 40) if not error else (20, 20, 150), -1)
     cv2.putText(bgr, text, (8, h - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
     return bgr
 

@@ -38,6 +38,8 @@ def read_lines(path: Path) -> list[dict]:
 def _line_time(line: dict, k: int, fps: float) -> float:
     if "timestamp_us" in line:
         return float(line["timestamp_us"]) / 1e6
+    if "timestamp" in line:  # lipcap run --out, lipcap extract: seconds
+        return float(line["timestamp"])
     return k / fps
 
 

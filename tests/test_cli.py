@@ -88,23 +88,6 @@ def test_errors_are_one_clear_line(tmp_path, capsys):
     assert err.startswith("lipcap: error:") and "calibration file not found" in err
 
 
-def test_demo_on_the_bundled_recording(tmp_path, capsys):
-    assert open_recording(bundled_recording()).meta["frame_size"] == [320, 240]
-    assert main(["demo", "--out", str(tmp_path)]) == 0
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["lips_found"] == summary["frames"] == 120
-    assert summary["contour_error_px"]["median"] <= 0.5
-    assert summary["contour_error_px"]["p95"] <= 1.0
-    # The dog's jaw coefficient follows the recording's true lip opening.
-    assert abs(summary["pearson_r_dog_jaw_vs_true_opening"]) >= 0.9
-    for name in ("side_by_side.mp4", "overlay.mp4", "overlay.png", "coefficients.png", "lip_model.png",
-                 "contours.jsonl",
-                 "calib.json", "lip_model.npz", "mapping.json"):
-        assert (tmp_path / name).stat().st_size > 0
-    lines = [json.loads(s) for s in (tmp_path / "contours.jsonl").read_text().splitlines()]
-    assert all(len(ln["coefficients"]) == 3 and len(ln["character"]) == 2 for ln in lines)
-
-
 def test_link_encode_decode_round_trip(tmp_path, capsys):
     src = tmp_path / "in.jsonl"
     src.write_text("\n".join(json.dumps(d) for d in [

@@ -3,6 +3,7 @@ simulated device (DepthAI graph in dai.Pipeline(False)) → lipcap run → pty s
 baud → lipcap display (another process, rendering headless).
 
 Each scenario says what the user sees on the lab monitor."""
+import json
 import shutil
 import threading
 
@@ -15,11 +16,10 @@ from lipcap.hil_sim.recording import bundled_recording, open_recording
 from lipcap.host.calib import LipCalibration
 from lipcap.host.extract import Extractor
 from lipcap.host.frame_source import iter_frames
-from lipcap.live import run_chain
+from lipcap.live import opening_pairs, run_chain
 from lipcap.puppet.gl import DisplayError, headless_context
-from lipcap.puppet.measure import mouth_opening_px
+from lipcap.puppet.measure import frame_opening_px
 
-TRUTH = None
 
 
 @pytest.fixture(scope="module")
@@ -29,20 +29,41 @@ def models(tmp_path_factory):
     except DisplayError as exc:
         pytest.skip(f"no headless OpenGL: {exc}")
     d = tmp_path_factory.mktemp("models")
-    assert main(["demo", "--out", str(d)]) == 0  # calib.json, lip_model.npz, mapping.json
+    assert open_recording(bundled_recording()).meta["frame_size"] == [320, 240]
+    assert main(["demo", "--out", str(d), "--headless"]) == 0  # calib.json, lip_model.npz, mapping.json, …
     return d
 
 
+def test_demo_calibrates_then_runs_the_live_chain(models):
+    """lipcap demo, the README's main job: what it writes and the figures it reports."""
+    summary = json.loads((models / "summary.json").read_text())
+    c = summary["calibration"]
+    assert c["lips_found"] == summary["frames"] == 120
+    assert c["contour_error_px"]["median"] <= 0.5 and c["contour_error_px"]["p95"] <= 1.0
+    live = summary["live"]
+    assert live["frames"] == 120 and live["lips_found"] == 120 and live["dropped"] == 0
+    assert live["non_finite_on_wire"] == 0
+    assert live["pearson_r_rendered_mouth_vs_true_opening"] >= 0.9
+    assert 0 < live["capture_to_sent_ms"]["p50"] <= live["capture_to_pixels_ms"]["p50"]
+    for name in ("side_by_side.mp4", "overlay.png", "coefficients.png", "lip_model.png",
+                 "calib.json", "lip_model.npz", "mapping.json", "live/run.jsonl", "live/display.jsonl"):
+        assert (models / name).stat().st_size > 0, name
+    cap = cv2.VideoCapture(str(models / "side_by_side.mp4"))
+    ok, frame = cap.read()
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    cap.release()
+    assert ok and frame.shape == (480, 1280, 3) and n == live["side_by_side_frames"] > 200
+
+
 def chain(tmp_path, models, recording=None, run_args=(), display_seconds=11.0, during=None):
-    """Run display + run over a virtual serial pair; returns (run, display stderr, log, frames, sent)."""
+    """Run display + run over a virtual serial pair; returns (run, display stderr, log, frames, sent, output)."""
     out = run_chain(models, tmp_path, recording or bundled_recording(), run_args=run_args,
                     display_args=["--fps", "30", "--size", "320x240", "--out", str(tmp_path / "frames")],
                     display_seconds=display_seconds, during=during, timeout_s=120)
-    return out.run_stderr, out.display_stderr, out.display_log, out.frames, out.run_lines
+    return out.run_stderr, out.display_stderr, out.display_log, out.frames, out.run_lines, out
 
 
-def opening(path):
-    return mouth_opening_px(cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)[:-24])
+TRUE_OPENING = [t["opening"] for t in open_recording(bundled_recording()).truth()]
 
 
 def states(log):
@@ -62,16 +83,12 @@ def gaps_recovered(seen, gap="no signal"):
 
 def test_puppet_mouth_follows_the_true_lip_opening(models, tmp_path):
     """The user sees the dog's mouth open and close with the speaker's lips."""
-    truth = [t["opening"] for t in open_recording(bundled_recording()).truth()]
-    run_err, display_err, log, frames, sent = chain(tmp_path, models)
+    run_err, display_err, log, frames, sent, out = chain(tmp_path, models)
     assert len(sent) == 120 and all(np.isfinite(s["character"]).all() for s in sent)
-    pairs = [(opening(path), truth[e["seq"]]) for e, path in zip(log, frames)
-             # lipcap run numbers COEFFS by processed frame: with no drops, seq k is recording frame k.
-             if e["state"] == "tracking" and e["seq"] is not None and e["seq"] < len(truth)]
-    assert len(pairs) > 150  # ~8 s of tracking at 30 fps
-    rendered, true = np.array(pairs).T
+    rendered, true = opening_pairs(out, TRUE_OPENING)
+    assert rendered.size > 150  # ~8 s of tracking at 30 fps
     r = np.corrcoef(rendered, true)[0, 1]
-    print(f"HIL: Pearson r(rendered mouth opening, true lip opening) = {r:.3f} over {len(pairs)} frames")
+    print(f"HIL: Pearson r(rendered mouth opening, true lip opening) = {r:.3f} over {rendered.size} frames")
     assert r >= 0.9, r
     # Nothing damaged or out of range reached the display.
     assert "ERROR" not in display_err and "dropped 0" in display_err
@@ -87,7 +104,7 @@ def test_serial_unplugged_and_replugged_mid_run(models, tmp_path):
         wait.wait(1.5)  # … 1.5 s without a cable
         pair.replug()
 
-    run_err, display_err, log, frames, sent = chain(tmp_path, models, during=pull_cable)
+    run_err, display_err, log, frames, sent, out = chain(tmp_path, models, during=pull_cable)
     assert gaps_recovered(states(log)) >= 1, states(log)
     assert "link lost" in run_err and run_err.count("link connected") >= 2
     assert "link lost" in display_err
@@ -96,13 +113,13 @@ def test_serial_unplugged_and_replugged_mid_run(models, tmp_path):
 def test_device_stall_and_reconnect(models, tmp_path):
     """The camera stalls for 1.5 s and then drops off for 1 s: the user sees "no signal" and
     the dog at rest each time, then tracking resumes by itself."""
-    run_err, display_err, log, frames, sent = chain(
+    run_err, display_err, log, frames, sent, out = chain(
         tmp_path, models, run_args=["--stall-at", "30", "--stall-s", "1.5",
                                     "--disconnect-at", "70", "--reconnect-after", "1.0"],
         display_seconds=14.0)
     assert gaps_recovered(states(log)) >= 2, states(log)
     assert len(sent) == 120 and all(s["found"] for s in sent)
-    quiet = [opening(p) for e, p in zip(log, frames) if e["state"] == "no signal" and e["t"] > 3]
+    quiet = [frame_opening_px(p) for e, p in zip(log, frames) if e["state"] == "no signal" and e["t"] > 3]
     assert quiet and np.median(quiet) < 8  # eased to the closed neutral pose
 
 
@@ -111,7 +128,7 @@ def test_projector_light_sweep(models, tmp_path):
     swing, then the light is steady again. The thresholds follow the light (the calibration's
     fixed box alone loses the lips in the dim half, see test_lighting.py): the user sees the
     dog keep speaking through the sweep and after it, without recalibrating."""
-    run_err, display_err, log, frames, sent = chain(
+    run_err, display_err, log, frames, sent, out = chain(
         tmp_path, models, run_args=["--light-sweep", "0.45", "--light-period", "4", "--light-cycles", "1"])
     found = np.array([s["found"] for s in sent])
     assert found.mean() >= 0.95, found.mean()
@@ -122,10 +139,7 @@ def test_projector_light_sweep(models, tmp_path):
     ex = Extractor(LipCalibration.load(models / "calib.json"))
     steady = [ex(f.image, t=f.index / 15.0).light_gains for f in iter_frames(open_recording(bundled_recording()).frames_dir)]
     np.testing.assert_allclose(gains[70:], np.array(steady)[70:], atol=0.03)
-    truth = [t["opening"] for t in open_recording(bundled_recording()).truth()]
-    pairs = [(opening(p), truth[e["seq"]]) for e, p in zip(log, frames)
-             if e["state"] == "tracking" and e["seq"] is not None and e["seq"] < len(truth)]
-    rendered, true = np.array(pairs).T
+    rendered, true = opening_pairs(out, TRUE_OPENING)
     assert np.corrcoef(rendered, true)[0, 1] >= 0.85
 
 
@@ -143,12 +157,12 @@ def test_a_stretch_without_lips_and_a_corrupt_tail(models, tmp_path):
         cv2.imwrite(str(f), skin)
     for f in files[-10:]:
         f.write_bytes(f.read_bytes()[:200])  # truncated JPEG
-    run_err, display_err, log, out_frames, sent = chain(tmp_path, models, recording=rec)
+    run_err, display_err, log, out_frames, sent, _ = chain(tmp_path, models, recording=rec)
     assert [s["frame"] for s in sent] == list(range(110))
     assert not any(s["found"] for s in sent[40:65]) and all(s["found"] for s in sent[:40])
     assert [s["state"] for s in sent[40:65]][:3] == ["held", "held", "held"]
     assert sent[60]["state"] == "lost"
     assert all(f"{f.name}" in run_err for f in files[-10:])
     assert gaps_recovered(states(log), gap="no lips") >= 1, states(log)
-    resting = [opening(p) for e, p in zip(log, out_frames) if e["state"] == "no lips"]
+    resting = [frame_opening_px(p) for e, p in zip(log, out_frames) if e["state"] == "no lips"]
     assert resting and min(resting) < 5  # the mouth closes while the lips are gone
