@@ -16,9 +16,8 @@ import threading
 import time
 from collections import defaultdict
 
-import numpy as np
-
 from lipcap.errors import ConfigError
+from lipcap.histogram import DurationHistogram
 from lipcap.versioned_json import atomic_write
 from lipcap.firmware_pipeline.config import CropRoi, PipelineConfig
 from lipcap.link.codec import (FLAG_FOUND, FLAG_HELD, STATUS_NO_LIPS, STATUS_SHUTDOWN, coeffs, hello,
@@ -33,16 +32,16 @@ from .temporal import CoefficientTracker, TrackerConfig
 
 
 class StageTimes:
-    """Per-stage durations (ms), reported as p50/p99."""
+    """Per-stage durations (ms), reported as p50/p99 (constant memory over any run length)."""
 
     def __init__(self) -> None:
-        self.t: dict[str, list[float]] = defaultdict(list)
+        self.t: dict[str, DurationHistogram] = defaultdict(DurationHistogram)
 
     def add(self, name: str, seconds: float) -> None:
-        self.t[name].append(seconds * 1e3)
+        self.t[name].add(seconds * 1e3)
 
     def line(self) -> str:
-        return ", ".join(f"{k} {np.percentile(v, 50):.2f}/{np.percentile(v, 99):.2f}" for k, v in self.t.items() if v)
+        return ", ".join(f"{k} {v.percentile(50):.2f}/{v.percentile(99):.2f}" for k, v in self.t.items() if len(v))
 
 
 def _open_source(text: str, calib: LipCalibration, fast: bool, faults=None, play_fps=None, loop=False):
@@ -64,8 +63,8 @@ def _open_source(text: str, calib: LipCalibration, fast: bool, faults=None, play
     return OakSource(config, where), True
 
 
-def _pct(values, q):
-    return round(float(np.percentile(values, q)), 3) if len(values) else None
+def _pct(hist: DurationHistogram, q):
+    return round(hist.percentile(q), 3) if len(hist) else None
 
 
 def run_summary(n, found, dropped, outliers, light_limited, elapsed_s, source, stages, e2e) -> dict:
@@ -118,7 +117,7 @@ def main_run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda s, f: stop.set())
     out = open(args.out, "w") if args.out else None
-    stages, e2e = StageTimes(), []
+    stages, e2e = StageTimes(), DurationHistogram()
     n = found = dropped = light_limited = 0
     last_seq = None
     seq_out = 0
@@ -162,7 +161,7 @@ def main_run(args: argparse.Namespace) -> int:
                     sender.send(status(seq_out % 65536, ts_us, STATUS_NO_LIPS))
                 seq_out += 1
             t6 = time.perf_counter()
-            e2e.append((time.monotonic() - frame.timestamp_s) * 1e3)
+            e2e.add((time.monotonic() - frame.timestamp_s) * 1e3)
             for name, a, b in (("get", t0, t1), ("extract", t1, t2), ("pca", t2, t3), ("filter", t3, t4),
                                ("mapping", t4, t5), ("send", t5, t6)):
                 stages.add(name, b - a)
@@ -189,7 +188,7 @@ def main_run(args: argparse.Namespace) -> int:
                          + (f" (beyond calibration in {light_limited} frames)" if light_limited else "") + ";")
                 print(f"lipcap run: {n / el:.1f} fps processed, lips in {found}/{n}, dropped {dropped}, "
                       f"outliers held {tracker.outliers};{light} ms p50/p99: {stages.line()}; capture→sent "
-                      f"p50 {np.percentile(e2e, 50):.1f} p99 {np.percentile(e2e, 99):.1f} ms", file=sys.stderr)
+                      f"p50 {e2e.percentile(50):.1f} p99 {e2e.percentile(99):.1f} ms", file=sys.stderr)
     finally:
         if sender is not None:
             try:
@@ -207,6 +206,6 @@ def main_run(args: argparse.Namespace) -> int:
         atomic_write(args.stats, json.dumps(run_summary(n, found, dropped, tracker.outliers, light_limited, el,
                                                         source, stages, e2e), indent=2) + "\n")
     print(f"lipcap run: done: {n} frames ({n / el:.1f} fps), lips in {found}, dropped {dropped}, outliers held "
-          f"{tracker.outliers}" + (f"; capture→sent p50 {np.percentile(e2e, 50):.1f} ms, p99 "
-                                   f"{np.percentile(e2e, 99):.1f} ms" if e2e else ""), file=sys.stderr)
+          f"{tracker.outliers}" + (f"; capture→sent p50 {e2e.percentile(50):.1f} ms, p99 "
+                                   f"{e2e.percentile(99):.1f} ms" if len(e2e) else ""), file=sys.stderr)
     return 0

@@ -149,6 +149,21 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
                         "(ImageManip on the host) to a 320x240 ROI; print frames/s and latency.")
     m.add_argument("--frames", type=int, default=200)
     m.set_defaults(func=_run("lipcap.hil_sim.bench", "main_bench_sim"))
+    e2 = bsub.add_parser(
+        "e2e", help="whole chain at 60 Hz: capture→pixels latency, CPU per frame, RSS over a soak",
+        description="Loop the bundled recording through the simulated device at --rate into lipcap run, "
+        "over a pty serial link to lipcap display (headless, drawing each pose on arrival). Prints "
+        "capture→pixels p50/p99, CPU time per camera frame and RSS at the start and end of the run for "
+        "both processes. Targets: p99 <= 20 ms at 115200 baud; RSS growth <= 5 MB over --seconds 600.")
+    e2.add_argument("--seconds", type=float, default=60.0, help="length of the run (default 60; the soak: 600)")
+    e2.add_argument("--rate", type=float, default=60.0, help="camera rate, Hz (default 60)")
+    e2.add_argument("--baud", type=int, default=115200)
+    e2.add_argument("--size", default="320x240", help="display size WxH (default 320x240)")
+    e2.add_argument("--warmup", type=float, default=5.0, help="seconds left out at the start (default 5)")
+    e2.add_argument("--models", help="folder with calib.json, lip_model.npz, mapping.json (default: "
+                    "calibrated on the bundled recording first)")
+    e2.add_argument("--json", help="also write the figures as JSON here")
+    e2.set_defaults(func=_run("lipcap.bench_e2e", "main_bench_e2e"))
 
 
 def _add_footage(sub: argparse._SubParsersAction) -> None:

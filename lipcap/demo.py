@@ -129,9 +129,18 @@ def _side_by_side(out: Path, live, files, truth, fps: float) -> int:
     return n
 
 
-def _calibrate_all(rec, out: Path, files, truth, opening):
-    """Step 1: calibration, shape model and mapping from the recording; writes them into ``out``.
-    Returns (model, mapping, a dict of figures for the summary)."""
+def _truth(rec):
+    """The recording's frame files, true outlines by file name, and true lip opening per frame."""
+    lines = rec.truth()
+    return (list_images(rec.frames_dir), {t["file"]: t["outline"] for t in lines},
+            np.array([t.get("opening", np.nan) for t in lines], dtype=float))
+
+
+def calibrate_from_recording(rec, out: Path):
+    """Step 1: calibration, shape model and mapping from a recording with masks, true outlines
+    and key frames; writes calib.json, lip_model.npz, mapping.json and figures into ``out``.
+    Returns (model, mapping or None, a dict of figures for the summary)."""
+    files, truth, opening = _truth(rec)
     result, calib_idx = _calibrate(rec, files)
     calib = result.calibration
     calib.save(out / CALIB)
@@ -200,12 +209,8 @@ def main_demo(args: argparse.Namespace) -> int:
     rec = open_recording(args.recording or bundled_recording())
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    files = list_images(rec.frames_dir)
-    truth_lines = rec.truth()
-    truth = {t["file"]: t["outline"] for t in truth_lines}
-    opening = np.array([t.get("opening", np.nan) for t in truth_lines], dtype=float)
-
-    model, mapping, figures = _calibrate_all(rec, out, files, truth, opening)
+    files, truth, opening = _truth(rec)
+    model, mapping, figures = calibrate_from_recording(rec, out)
     summary = {"recording": str(rec.path), "frames": len(files), "calibration": figures}
     if mapping is None:
         summary["live"] = "skipped: the recording has no key frames to map the dog from"

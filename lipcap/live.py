@@ -86,7 +86,7 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
               headless: bool = True, baud: int = 115200,
               during: Optional[Callable[[VirtualSerialPair], None]] = None,
               sample_every_s: Optional[float] = None, timeout_s: float = 900.0,
-              grace_s: float = 1.0) -> ChainOutput:
+              grace_s: float = 1.0, on_sample: Optional[Callable[[], None]] = None) -> ChainOutput:
     """Run display + run over a virtual serial pair until the run ends.
 
     Parameters
@@ -100,6 +100,7 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
     headless : render offscreen (else a window opens: needs a screen)
     during : called with the pair once both processes started (unplug/replug the cable)
     sample_every_s : sample both processes' CPU and RSS this often
+    on_sample : called after each sample (a progress bar)
 
     Raises
     ------
@@ -133,6 +134,8 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
                         s = sample_process(proc.pid)
                         if s is not None and proc.poll() is None:
                             samples[name].append(s)
+                    if on_sample is not None:
+                        on_sample()
                 try:
                     run.wait(timeout=sample_every_s or max(1.0, deadline - time.monotonic()))
                     break

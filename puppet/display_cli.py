@@ -12,12 +12,12 @@ import argparse
 import json
 import queue
 import signal
-import statistics
 import sys
 import threading
 import time
 
 from lipcap.errors import ConfigError
+from lipcap.histogram import DurationHistogram
 from lipcap.link.codec import COEFFS
 from lipcap.link.transport import Receiver
 
@@ -93,7 +93,7 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
     log = open(args.log, "w") if args.log else None
     start = time.monotonic()
     frame = 0
-    latency_ms = []
+    latency = DurationHistogram()  # constant memory: a display runs for hours
     tick = threading.Event()
     next_due = start
     try:
@@ -107,11 +107,11 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
             st = state.follower.status
             pixels = target.read()  # read back: the frame's pixels exist now
             drawn_us = time.monotonic_ns() // 1000
-            entry = {"frame": frame, "t": round(now, 4), "seq": st.last_seq, "state": st.state,
-                     "pose": [round(float(v), 4) for v in pose]}
+            entry = {"frame": frame, "t": round(now, 4), "drawn_us": drawn_us, "seq": st.last_seq,
+                     "state": st.state, "pose": [round(float(v), 4) for v in pose]}
             if state.capture_us is not None:  # capture (camera timestamp) → pixels, same steady clock
                 entry["latency_ms"] = round((drawn_us - state.capture_us) / 1e3, 3)
-                latency_ms.append(entry["latency_ms"])
+                latency.add(entry["latency_ms"])
             if sink is not None:
                 sink.write(draw_status(pixels, st.line(), error=st.error is not None))
             if log is not None:
@@ -132,9 +132,9 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
         if log is not None:
             log.close()
     lat = ""
-    if latency_ms:
-        lat = (f"; capture→pixels p50 {statistics.median(latency_ms):.1f} ms, "
-               f"max {max(latency_ms):.1f} ms over {len(latency_ms)} new poses")
+    if len(latency):
+        lat = (f"; capture→pixels p50 {latency.percentile(50):.1f} ms, p99 {latency.percentile(99):.1f} ms, "
+               f"max {latency.max:.1f} ms over {len(latency)} new poses")
     print(f"lipcap display: {frame} frames{lat}; {state.follower.status.line()}", file=sys.stderr)
     return 0
 
