@@ -34,8 +34,9 @@ def attach_extraction(pipeline, frames_output, extractor: Extractor, on_result: 
                     return
                 if msg is None:
                     continue
-                result = extractor(msg.getCvFrame(), roi_applied=True)
-                on_result(msg.getSequenceNum(), msg.getTimestamp().total_seconds(), result)
+                t = msg.getTimestamp().total_seconds()
+                result = extractor(msg.getCvFrame(), roi_applied=True, t=t)
+                on_result(msg.getSequenceNum(), t, result)
 
     node = pipeline.create(LipExtraction)
     frames_output.link(node.input)

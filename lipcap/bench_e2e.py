@@ -54,6 +54,9 @@ def measure(out, warmup_s: float) -> dict:
         if a is None:
             continue
         frames = sum(1 for ln in run_lines if a.t <= ln["timestamp"] < b.t)
+        after = [x for x in out.samples[name] if x.t >= t0]
+        # RSS once a minute: a leak climbs steadily, warm-up growth flattens.
+        trace = [round(x.rss_kib / 1024, 2) for x in after[::60]] + [round(b.rss_kib / 1024, 2)]
         fig[name + "_process"] = {
             "seconds": round(b.t - a.t, 1),
             "camera_frames": frames,
@@ -62,6 +65,7 @@ def measure(out, warmup_s: float) -> dict:
             "rss_mb_start": round(a.rss_kib / 1024, 2),
             "rss_mb_end": round(b.rss_kib / 1024, 2),
             "rss_mb_growth": round((b.rss_kib - a.rss_kib) / 1024, 2),
+            "rss_mb_each_minute": trace,
         }
     return fig
 
@@ -124,9 +128,13 @@ def _report(fig: dict) -> None:
               f"RSS {p['rss_mb_start']:.1f} → {p['rss_mb_end']:.1f} MB ({p['rss_mb_growth']:+.2f} MB over "
               f"{p['seconds']:.0f} s)")
     print(f"  total: CPU {total_cpu:.2f} ms per camera frame (both processes)")
+    for name in ("run", "display"):
+        p = fig.get(name + "_process")
+        if p is not None and len(p["rss_mb_each_minute"]) > 2:
+            print(f"{name:>7}: RSS each minute " + " ".join(f"{v:.1f}" for v in p["rss_mb_each_minute"]) + " MB")
     growth = [fig[k]["rss_mb_growth"] for k in ("run_process", "display_process") if k in fig]
     if growth and fig["seconds"] >= 600:
         verdict = "meets" if max(growth) <= TARGET_RSS_GROWTH_MB else "MISSES"
         print(f"RSS growth over the soak: {max(growth):+.2f} MB ({verdict} the ≤ {TARGET_RSS_GROWTH_MB:g} MB target)")
     elif growth:
-        print(f"(the RSS target is for a 10-minute soak: --seconds 600)")
+        print("(the RSS target is for a 10-minute soak: --seconds 600)")

@@ -166,3 +166,19 @@ def test_a_stretch_without_lips_and_a_corrupt_tail(models, tmp_path):
     assert gaps_recovered(states(log), gap="no lips") >= 1, states(log)
     resting = [frame_opening_px(p) for e, p in zip(log, out_frames) if e["state"] == "no lips"]
     assert resting and min(resting) < 5  # the mouth closes while the lips are gone
+
+
+def test_bench_e2e_reports_what_it_measured(models, tmp_path, capsys):
+    """A short lipcap bench e2e: figures come from the processes that ran (no timing asserted)."""
+    out = tmp_path / "e2e.json"
+    assert main(["bench", "e2e", "--seconds", "6", "--warmup", "2", "--models", str(models),
+                 "--json", str(out)]) == 0
+    fig = json.loads(out.read_text())
+    assert fig["run"]["frames"] >= 200 and fig["run"]["dropped"] == 0  # ~360 at 60 Hz
+    lat = fig["capture_to_pixels_ms"]
+    assert 0 < lat["p50"] <= lat["p99"] <= lat["max"] and fig["poses_measured"] > 100
+    for name in ("run_process", "display_process"):
+        p = fig[name]
+        assert p["camera_frames"] > 100 and p["cpu_ms_per_frame"] > 0 and p["rss_mb_start"] > 10
+    printed = capsys.readouterr().out
+    assert "capture → pixels" in printed and "ms/frame" in printed

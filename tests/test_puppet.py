@@ -9,10 +9,11 @@ import cv2
 import numpy as np
 import pytest
 
+from lipcap.cli import main
 from lipcap.link.codec import FLAG_FOUND, STATUS, STATUS_NO_LIPS, Message, coeffs, hello
 from lipcap.puppet.character import Character, default_character_path
 from lipcap.puppet.gl import DisplayError, Offscreen, headless_context
-from lipcap.puppet.measure import mouth_opening_px
+from lipcap.puppet.measure import frame_opening_px, mouth_opening_px
 from lipcap.puppet.pose import PoseFollower
 from lipcap.puppet.scene import PuppetScene
 
@@ -192,7 +193,15 @@ def test_headless_display_over_a_virtual_serial_pair(tmp_path, dog, gl):
     assert proc.returncode == 0, err
     frames = sorted((tmp_path / "frames").glob("*.png"))
     assert 30 <= len(frames) <= 41
-    openings = [mouth_opening_px(cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB)[:-24]) for f in frames]
+    openings = [frame_opening_px(f) for f in frames]
     assert max(openings[5:20]) > 10  # animated while the stream ran
     assert openings[-1] < 0.3 * max(openings)  # eased to neutral after it stopped
     assert "no signal" in err and "ERROR" not in err
+
+
+def test_message_pace_refuses_a_video(tmp_path, capsys):
+    """Drawing on arrival gives irregular frame times: a fixed-rate video would lie about time."""
+    assert main(["display", "--headless", "--link", "loop://", "--pace", "message",
+                 "--out", str(tmp_path / "x.mp4"), "--seconds", "1"]) == 2
+    assert "--pace message" in capsys.readouterr().err
+    assert not (tmp_path / "x.mp4").exists()

@@ -91,6 +91,18 @@ def test_sequence_and_timestamps_and_latency(rec):
     assert all(0 <= f.latency_s < 1.0 for f in frames)
 
 
+def test_looped_at_another_rate_keeps_counting_frames(rec):
+    """A 60 Hz camera from the recording: laps continue the sequence numbers, timestamps at 60 Hz."""
+    with SimulatedDevice(rec, timing="recorded", loop=True, play_fps=60) as dev:
+        assert dev.fps == 60
+        frames = _frames(dev, n=2 * N + 3)
+    assert [f.seq for f in frames] == list(range(2 * N + 3))
+    np.testing.assert_array_equal(frames[N].image, frames[0].image)  # lap 2 replays frame 0
+    assert abs(np.median(np.diff([f.timestamp_s for f in frames])) - 1 / 60) < 0.008
+    with pytest.raises(ConfigError, match="play_fps"):
+        SimulatedDevice(rec, play_fps=0)
+
+
 def test_faults_have_their_documented_effect(rec):
     with SimulatedDevice(rec, faults=Faults(drop_every=3)) as dev:
         assert [f.seq for f in _frames(dev)] == [0, 1, 3, 4, 6, 7]
