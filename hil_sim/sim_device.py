@@ -182,7 +182,8 @@ class SimulatedDevice:
                         return
                     k = frame.index
                     if frame.image is None:
-                        self.errors.append(f"frame {k} ({frame.name or 'video'}): {frame.error}")
+                        if lap_base == 0:  # named once, not on every lap of a looped replay
+                            self.errors.append(f"frame {k} ({frame.name or 'video'}): {frame.error}")
                         continue
                     if k == f.stall_at and f.stall_s > 0:
                         self.events.append((time.monotonic(), f"stall {f.stall_s:g} s"))

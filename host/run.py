@@ -17,11 +17,11 @@ import time
 from collections import defaultdict
 
 from lipcap.errors import ConfigError
-from lipcap.histogram import DurationHistogram
-from lipcap.versioned_json import atomic_write
 from lipcap.firmware_pipeline.config import CropRoi, PipelineConfig
+from lipcap.histogram import DurationHistogram
 from lipcap.link.codec import (FLAG_FOUND, FLAG_HELD, STATUS_NO_LIPS, STATUS_SHUTDOWN, coeffs, hello,
                                status)
+from lipcap.versioned_json import atomic_write
 
 from .calib import LipCalibration
 from .extract import Extractor

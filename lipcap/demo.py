@@ -222,10 +222,14 @@ def main_demo(args: argparse.Namespace) -> int:
         shutil.rmtree(live_dir, ignore_errors=True)
         print(f"live: simulated device → lipcap run → pty serial 115200 baud → lipcap display "
               f"({'headless' if headless else 'window'}) …", file=sys.stderr)
-        live = run_chain(out, live_dir, rec.path, run_args=["--contours"],
-                         display_args=["--pace", "message", "--fps", f"{display_fps:g}", "--size", "640x480",
-                                       "--out", str(live_dir / "frames")] if headless else ["--fps", "60"],
-                         headless=headless)
+        if headless:
+            live = run_chain(out, live_dir, rec.path, run_args=["--contours"],
+                             display_args=["--pace", "message", "--fps", f"{display_fps:g}", "--size", "640x480",
+                                           "--out", str(live_dir / "frames")])
+        else:  # the recording plays in a loop until the window is closed
+            print("the puppet window is open: close it (or press Esc) to finish", file=sys.stderr)
+            live = run_chain(out, live_dir, rec.path, run_args=["--loop"], display_args=["--fps", "60"],
+                             headless=False, until="display", timeout_s=24 * 3600)
         summary["live"] = _live_figures(live, opening, display_fps, headless)
         if headless:
             n = _side_by_side(out, live, files, truth, display_fps)
@@ -270,15 +274,17 @@ def _print_summary(out: Path, summary: dict) -> None:
           + ", ".join(f"{100 * v:.1f} %" for v in c["lip_model_explained_variance"]))
     live = summary["live"]
     if isinstance(live, dict):
-        cs, cp = live["capture_to_sent_ms"] or {}, live["capture_to_pixels_ms"] or {}
+        cs, cp = live["capture_to_sent_ms"] or {}, live["capture_to_pixels_ms"]
+        pixels = ("capture→pixels not measured in a window (headless only)" if cp is None else
+                  f"capture→pixels p50 {cp['p50']} / p99 {cp['p99']} ms (drawn as each pose arrives)")
         print(f"live ({live['display']}): {live['frames']} frames at {live['processed_fps']} fps "
               f"(source {live['source_fps']:g} fps), lips in {live['lips_found']}, dropped {live['dropped']}; "
-              f"capture→sent p50 {cs.get('p50')} / p99 {cs.get('p99')} ms; capture→pixels p50 {cp.get('p50')} / "
-              f"p99 {cp.get('p99')} ms (drawn as each pose arrives)")
+              f"capture→sent p50 {cs.get('p50')} / p99 {cs.get('p99')} ms; {pixels}")
         if "pearson_r_rendered_mouth_vs_true_opening" in live:
             print(f"the dog's mouth, measured in the rendered frames, follows the true lip opening: "
                   f"Pearson r = {live['pearson_r_rendered_mouth_vs_true_opening']:.3f}")
         if "side_by_side_frames" in live:
             print(f"wrote {out / 'side_by_side.mp4'} ({live['side_by_side_frames']} frames: input | puppet)")
     print(f"wrote {out}/summary.json, calib.json, lip_model.npz, mapping.json, overlay.png, coefficients.png, "
-          f"lip_model.png, live/ (run.jsonl, display.jsonl, frames/)")
+          f"lip_model.png" + (", live/ (run.jsonl, run_stats.json, display.jsonl, frames/)"
+                              if isinstance(live, dict) else ""))

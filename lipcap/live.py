@@ -86,7 +86,8 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
               headless: bool = True, baud: int = 115200,
               during: Optional[Callable[[VirtualSerialPair], None]] = None,
               sample_every_s: Optional[float] = None, timeout_s: float = 900.0,
-              grace_s: float = 1.0, on_sample: Optional[Callable[[], None]] = None) -> ChainOutput:
+              grace_s: float = 1.0, on_sample: Optional[Callable[[], None]] = None,
+              until: str = "run") -> ChainOutput:
     """Run display + run over a virtual serial pair until the run ends.
 
     Parameters
@@ -101,6 +102,9 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
     during : called with the pair once both processes started (unplug/replug the cable)
     sample_every_s : sample both processes' CPU and RSS this often
     on_sample : called after each sample (a progress bar)
+    until : ``"run"``: the chain ends when the run does (the display follows ``grace_s`` later);
+        ``"display"``: when the display does (a window the user closes), and the run is then
+        stopped with SIGTERM (it tells the display "shutting down", flushes and exits)
 
     Raises
     ------
@@ -127,6 +131,9 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
         try:
             if during is not None:
                 during(pair)
+            if until not in ("run", "display"):
+                raise ValueError(f"until must be 'run' or 'display', got {until!r}")
+            first, second = (run, display) if until == "run" else (display, run)
             deadline = time.monotonic() + timeout_s
             while True:
                 if sample_every_s:
@@ -137,16 +144,19 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
                     if on_sample is not None:
                         on_sample()
                 try:
-                    run.wait(timeout=sample_every_s or max(1.0, deadline - time.monotonic()))
+                    first.wait(timeout=sample_every_s or max(1.0, deadline - time.monotonic()))
                     break
                 except subprocess.TimeoutExpired:
                     if time.monotonic() > deadline:
-                        raise ChainError(f"lipcap run did not finish in {timeout_s:g} s:\n{_tail(run_err)}")
+                        raise ChainError(f"the chain did not finish in {timeout_s:g} s:\n{_tail(run_err)}")
+            wait = grace_s
+            if second is display and display_seconds is not None:
+                wait = display_seconds + 60.0
             try:
-                display.wait(timeout=(display_seconds + 60.0) if display_seconds is not None else grace_s)
+                second.wait(timeout=wait)
             except subprocess.TimeoutExpired:
-                display.send_signal(signal.SIGTERM)  # the display's clean stop (flushes its video)
-                display.wait(timeout=60.0)
+                second.send_signal(signal.SIGTERM)  # both stop cleanly on it (video flushed, STATUS sent)
+                second.wait(timeout=60.0)
         finally:
             for proc in (run, display):
                 if proc.poll() is None:

@@ -4,6 +4,7 @@ import json
 import numpy as np
 import pytest
 
+from lipcap.calibration.thresholds import calibrate_thresholds
 from lipcap.errors import FileFormatError
 from lipcap.host.calib import LipCalibration
 from lipcap.host.extract import Extractor
@@ -21,11 +22,9 @@ def relit(image, gains_bgr):
 
 
 @pytest.fixture(scope="module")
-def natural(calibrated):
-    lips, result = calibrated
-    if lips != "natural":
-        pytest.skip("one lip colour is enough here")
-    return result.calibration
+def natural():
+    """Calibrated on 15 frames of natural lips (the conftest's session fixture, one lip colour)."""
+    return calibrate_thresholds(labelled(15, seed=101, lips="natural")).calibration
 
 
 def test_apply_gains_is_per_channel_multiply_round_and_clip():
