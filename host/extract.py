@@ -5,6 +5,7 @@ contour in **input-frame** pixel coordinates (the ROI offset is added back).
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -83,6 +84,7 @@ def extract_contour(
     subpixel: bool = True,
     roi_applied: bool = False,
     masker=None,
+    timings: dict | None = None,
 ) -> Extraction:
     """Outer lip contour of one frame.
 
@@ -102,18 +104,27 @@ def extract_contour(
     masker : callable, optional
         ``masker(crop) -> bool mask``; default :func:`lip_mask` with the
         calibration's thresholds (an :class:`Extractor` passes its lookup table).
+    timings : dict, optional
+        Filled with the seconds spent in ``"threshold"``, ``"regions"`` and ``"contour"``.
 
     Returns
     -------
     Extraction
     """
     roi = calib.roi
+    t0 = time.perf_counter()
     crop = _checked_crop(image, roi) if roi_applied else crop_roi(image, roi)
     candidates = masker(crop) if masker is not None else lip_mask(crop, calib.thresholds)
+    t1 = time.perf_counter()
     regions = keep_lip_regions(candidates, calib.min_area, calib.max_area)
+    t2 = time.perf_counter()
+    if timings is not None:
+        timings["threshold"], timings["regions"], timings["contour"] = t1 - t0, t2 - t1, 0.0
     if not regions.found:
         return Extraction(False, None, regions.mask, roi)
     contour = outer_contour(crop, regions.mask, n_points, subpixel=subpixel, bbox=regions.bbox)
+    if timings is not None:
+        timings["contour"] = time.perf_counter() - t2
     if contour is None:
         return Extraction(False, None, regions.mask, roi)
     contour = contour + np.array([roi.x, roi.y], dtype=np.float64)
@@ -151,14 +162,22 @@ class Extractor:
         self.lighting = (LightingAdapter(calib.lighting, lighting_tau_s)
                          if adapt_lighting and calib.lighting is not None else None)
 
-    def __call__(self, image: np.ndarray, roi_applied: bool = False, t: float | None = None) -> Extraction:
+    def __call__(self, image: np.ndarray, roi_applied: bool = False, t: float | None = None,
+                 timings: dict | None = None) -> Extraction:
         """Extract one frame; see :func:`extract_contour`. ``t``: its timestamp (seconds),
-        so the lighting estimate is smoothed over consecutive frames."""
+        so the lighting estimate is smoothed over consecutive frames; ``timings`` also gets
+        ``"lighting"``."""
         if self.lighting is None:
+            if timings is not None:
+                timings["lighting"] = 0.0
             return extract_contour(image, self.calib, self.n_points, self.subpixel,
-                                   roi_applied, masker=self._lut)
+                                   roi_applied, masker=self._lut, timings=timings)
+        t0 = time.perf_counter()
         crop = _checked_crop(image, self.calib.roi) if roi_applied else crop_roi(image, self.calib.roi)
         lit = self.lighting(crop, t)
-        res = extract_contour(lit, self.calib, self.n_points, self.subpixel, True, masker=self._lut)
+        if timings is not None:
+            timings["lighting"] = time.perf_counter() - t0
+        res = extract_contour(lit, self.calib, self.n_points, self.subpixel, True, masker=self._lut,
+                              timings=timings)
         return replace(res, light_gains=tuple(float(g) for g in self.lighting.gains),
                        light_limited=self.lighting.limited)

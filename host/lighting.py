@@ -152,7 +152,8 @@ class LightingAdapter:
         self._lo, self._hi = math.log(reference.gain_min), math.log(reference.gain_max)
         self._state: Optional[np.ndarray] = None
         self._t: Optional[float] = None
-        self._band: Optional[np.ndarray] = None
+        self._band: Optional[tuple[np.ndarray, np.ndarray]] = None  # (rows, cols) sampled
+        self._band_shape: Optional[tuple[int, int]] = None
         self.gains = np.ones(3)
         self.limited = False  # the light is beyond what calibration showed the box can follow
 
@@ -170,11 +171,17 @@ class LightingAdapter:
         t : float, optional
             Frame timestamp, seconds; consecutive frames are smoothed.
         """
-        if self._band is None or self._band.shape != crop.shape[:2]:
-            self._band = band_mask(crop.shape[:2], self.reference.band)
+        if self._band is None or self._band_shape != crop.shape[:2]:
+            # Every other row and column of the band: a median of ~2 000 pixels is as steady as
+            # one of ~8 000 and four times cheaper (this runs on every frame).
+            m = band_mask(crop.shape[:2], self.reference.band)
+            keep = np.zeros_like(m)
+            keep[::2, ::2] = m[::2, ::2]
+            self._band = np.nonzero(keep)
+            self._band_shape = crop.shape[:2]
+            if self._band[0].size == 0:
+                raise InputArrayError("the skin band holds no pixel: is the crop the calibration's ROI?")
         pixels = crop[self._band]
-        if pixels.size == 0:
-            raise InputArrayError("the skin band holds no pixel: is the crop the calibration's ROI?")
         est = self._log_ref - np.log(np.maximum(np.median(pixels, axis=0), 1.0))
         if self._state is None or t is None or self._t is None or t <= self._t or self.tau == 0:
             self._state = est

@@ -119,6 +119,7 @@ def main_run(args: argparse.Namespace) -> int:
     out = open(args.out, "w") if args.out else None
     stages, e2e = StageTimes(), DurationHistogram()
     n = found = dropped = light_limited = 0
+    parts: dict[str, float] = {}
     last_seq = None
     seq_out = 0
     t_start = time.monotonic()
@@ -140,7 +141,7 @@ def main_run(args: argparse.Namespace) -> int:
                 dropped += frame.seq - last_seq - 1
             last_seq = frame.seq
             t1 = time.perf_counter()
-            res = extractor(frame.image, roi_applied=roi_applied, t=frame.timestamp_s)
+            res = extractor(frame.image, roi_applied=roi_applied, t=frame.timestamp_s, timings=parts)
             light_limited += res.light_limited
             t2 = time.perf_counter()
             alpha = model.project(res.contour) if res.found else None
@@ -162,8 +163,11 @@ def main_run(args: argparse.Namespace) -> int:
                 seq_out += 1
             t6 = time.perf_counter()
             e2e.add((time.monotonic() - frame.timestamp_s) * 1e3)
-            for name, a, b in (("get", t0, t1), ("extract", t1, t2), ("pca", t2, t3), ("filter", t3, t4),
-                               ("mapping", t4, t5), ("send", t5, t6)):
+            # The crop and colour conversion ran in the device graph (ImageManip): "get" waits for it.
+            stages.add("get", t1 - t0)
+            for name in ("lighting", "threshold", "regions", "contour"):
+                stages.add(name, parts[name])
+            for name, a, b in (("pca", t2, t3), ("filter", t3, t4), ("mapping", t4, t5), ("send", t5, t6)):
                 stages.add(name, b - a)
             n += 1
             found += res.found
@@ -186,7 +190,8 @@ def main_run(args: argparse.Namespace) -> int:
                 light = ("" if res.light_gains is None else
                          " light gains B/G/R " + "/".join(f"{g:.2f}" for g in res.light_gains)
                          + (f" (beyond calibration in {light_limited} frames)" if light_limited else "") + ";")
-                print(f"lipcap run: {n / el:.1f} fps processed, lips in {found}/{n}, dropped {dropped}, "
+                print(f"lipcap run: input {(n + dropped) / el:.1f} fps, {n / el:.1f} fps processed, "
+                      f"lips in {found}/{n}, dropped {dropped}, "
                       f"outliers held {tracker.outliers};{light} ms p50/p99: {stages.line()}; capture→sent "
                       f"p50 {e2e.percentile(50):.1f} p99 {e2e.percentile(99):.1f} ms", file=sys.stderr)
     finally:
