@@ -76,15 +76,18 @@ def main_bench_extract(args: argparse.Namespace) -> int:
     t_build = time.perf_counter()
     extractor = Extractor(calib)
     t_build = time.perf_counter() - t_build
-    for img in frames[:10]:  # warm caches and lazy initialisation of both
+    fixed = Extractor(calib, adapt_lighting=False)
+    for img in frames[:10]:  # warm caches and lazy initialisation of all three
         extractor(img)
+        fixed(img)
         reference_chain(img, calib)
-    # Interleave passes so drift in machine load hits both alike.
-    fast, ref = [], []
+    # Interleave passes so drift in machine load hits all alike.
+    fast, still, ref = [], [], []
     for _ in range(args.repeat):
         fast.append(_time(extractor, frames, 1))
+        still.append(_time(fixed, frames, 1))
         ref.append(_time(lambda im: reference_chain(im, calib), frames, 1))
-    fast, ref = np.concatenate(fast) * 1e3, np.concatenate(ref) * 1e3
+    fast, still, ref = (np.concatenate(t) * 1e3 for t in (fast, still, ref))
     found = sum(extractor(img).found for img in frames)
 
     def row(name, t):
@@ -93,13 +96,15 @@ def main_bench_extract(args: argparse.Namespace) -> int:
                 "fps_at_median": round(1000.0 / med, 1)}
 
     rows = [row("lipcap (LUT threshold, sub-pixel contour)", fast),
-            row("NumPy reference (float HSI, pixel contour)", ref)]
+            row("NumPy reference (float HSI, pixel contour)", ref),
+            row("lipcap, fixed thresholds (no lighting adaptation)", still)]
     print(f"lipcap bench extract — {len(frames)} synthetic 320x240 frames x {args.repeat} passes, "
           f"ROI 320x240, N=200, one core ({pinned}), {platform.processor() or platform.machine()}")
-    print(f"  {'chain':<46}{'median ms':>10}{'p99 ms':>10}{'fps':>9}")
+    print(f"  {'chain':<50}{'median ms':>10}{'p99 ms':>10}{'fps':>9}")
     for r in rows:
-        print(f"  {r['chain']:<46}{r['median_ms']:>10.3f}{r['p99_ms']:>10.3f}{r['fps_at_median']:>9.0f}")
+        print(f"  {r['chain']:<50}{r['median_ms']:>10.3f}{r['p99_ms']:>10.3f}{r['fps_at_median']:>9.0f}")
     speedup = rows[1]["median_ms"] / rows[0]["median_ms"]
+    print(f"  lighting adaptation costs {rows[0]['median_ms'] - rows[2]['median_ms']:.3f} ms/frame (median)")
     print(f"  speed-up over the reference (median): {speedup:.1f}x; lips found in {found}/{len(frames)}; "
           f"threshold table built once in {t_build * 1e3:.0f} ms")
     proj_us, map_us = _bench_projection_and_mapping(extractor, frames, calib)

@@ -100,16 +100,51 @@ def skin_colour(crop: np.ndarray, band: Sequence[int]) -> np.ndarray:
 
 
 def apply_gains(crop: np.ndarray, gains: np.ndarray) -> np.ndarray:
-    """``crop`` with channel k multiplied by ``gains[k]`` (rounded, clipped to 0..255).
+    """``crop`` with channel k multiplied by ``gains[k]`` (rounded to nearest, clipped to 0..255).
 
     Parameters
     ----------
     crop : ndarray, shape (h, w, 3), uint8 BGR
     gains : ndarray, shape (3,)
     """
-    levels = np.arange(256, dtype=np.float64)[:, None] * np.asarray(gains, np.float64)[None, :]
-    table = np.clip(levels + 0.5, 0, 255).astype(np.uint8).reshape(1, 256, 3)
-    return cv2.LUT(np.ascontiguousarray(crop), table)
+    return cv2.transform(crop, np.diag(np.asarray(gains, np.float64)))
+
+
+def channel_medians(pixels: np.ndarray) -> np.ndarray:
+    """Per-channel medians of uint8 pixels by counting (no sort), equal to ``np.median(axis=0)``.
+
+    Parameters
+    ----------
+    pixels : ndarray, shape (n, 3), uint8
+
+    Returns
+    -------
+    ndarray, shape (3,), float64
+    """
+    n = pixels.shape[0]
+    if n == 0:
+        raise InputArrayError("no pixels to take a median of")
+    out = np.empty(3)
+    for k in range(3):
+        c = np.cumsum(np.bincount(pixels[:, k], minlength=256))
+        lo, hi = np.searchsorted(c, [(n - 1) // 2 + 1, n // 2 + 1])  # the two middle order statistics
+        out[k] = 0.5 * (lo + hi)
+    return out
+
+
+def band_samples(shape: tuple[int, int], band: Sequence[int], target: int = 2000) -> list:
+    """Strided slices over the band strips that hold about ``target`` pixels (cheap views).
+
+    The strips do not overlap: left and right span all rows, top and bottom the columns between.
+    """
+    h, w = shape
+    left, top, right, bottom = (int(b) for b in band)
+    area = h * (left + right) + (w - left - right) * (top + bottom)
+    step = max(1, int(round(math.sqrt(max(area, 1) / target))))
+    rows, inner = slice(0, h, step), slice(left, w - right, step)
+    parts = [(rows, slice(0, left, step)), (rows, slice(w - right, w, step)) if right else None,
+             (slice(0, top, step), inner), (slice(h - bottom, h, step), inner) if bottom else None]
+    return [p for p in parts if p is not None]
 
 
 def skin_band_widths(roi_shape: tuple[int, int], masks: Sequence[np.ndarray], guard: int = 3) -> tuple[int, int, int, int]:
@@ -152,7 +187,7 @@ class LightingAdapter:
         self._lo, self._hi = math.log(reference.gain_min), math.log(reference.gain_max)
         self._state: Optional[np.ndarray] = None
         self._t: Optional[float] = None
-        self._band: Optional[tuple[np.ndarray, np.ndarray]] = None  # (rows, cols) sampled
+        self._band: Optional[list] = None  # strided (rows, cols) slices of the band
         self._band_shape: Optional[tuple[int, int]] = None
         self.gains = np.ones(3)
         self.limited = False  # the light is beyond what calibration showed the box can follow
@@ -172,17 +207,14 @@ class LightingAdapter:
             Frame timestamp, seconds; consecutive frames are smoothed.
         """
         if self._band is None or self._band_shape != crop.shape[:2]:
-            # Every other row and column of the band: a median of ~2 000 pixels is as steady as
-            # one of ~8 000 and four times cheaper (this runs on every frame).
-            m = band_mask(crop.shape[:2], self.reference.band)
-            keep = np.zeros_like(m)
-            keep[::2, ::2] = m[::2, ::2]
-            self._band = np.nonzero(keep)
+            # A strided sample of the band: the median of ~2 000 skin pixels is steady to a
+            # tenth of a level, and this runs on every frame.
+            self._band = band_samples(crop.shape[:2], self.reference.band)
             self._band_shape = crop.shape[:2]
-            if self._band[0].size == 0:
-                raise InputArrayError("the skin band holds no pixel: is the crop the calibration's ROI?")
-        pixels = crop[self._band]
-        est = self._log_ref - np.log(np.maximum(np.median(pixels, axis=0), 1.0))
+        pixels = np.concatenate([crop[r, c].reshape(-1, 3) for r, c in self._band])
+        if pixels.size == 0:
+            raise InputArrayError("the skin band holds no pixel: is the crop the calibration's ROI?")
+        est = self._log_ref - np.log(np.maximum(channel_medians(pixels), 1.0))
         if self._state is None or t is None or self._t is None or t <= self._t or self.tau == 0:
             self._state = est
         else:

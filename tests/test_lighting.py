@@ -9,7 +9,7 @@ from lipcap.errors import FileFormatError
 from lipcap.host.calib import LipCalibration
 from lipcap.host.extract import Extractor
 from lipcap.host.lighting import (DEADBAND, LightingAdapter, LightingReference, apply_gains, band_mask,
-                                  skin_band_widths, skin_colour)
+                                  band_samples, channel_medians, skin_band_widths, skin_colour)
 from lipcap.host.metrics import contour_error
 
 from lipcap.hil_sim.synth import generate_sequence
@@ -31,7 +31,26 @@ def test_apply_gains_is_per_channel_multiply_round_and_clip():
     rng = np.random.default_rng(0)
     img = rng.integers(0, 256, (7, 9, 3), dtype=np.uint8)
     g = np.array([0.7, 1.0, 1.9])
-    np.testing.assert_array_equal(apply_gains(img, g), relit(img, g))
+    exact = np.clip(img * g, 0, 255)
+    got = apply_gains(img, g)
+    assert np.abs(got - exact).max() <= 0.5 + 1e-9  # rounded to nearest (ties either way)
+    assert got[..., 2].max() == 255  # clipped, not wrapped
+
+
+@pytest.mark.parametrize("n", [1, 2, 999, 1000])
+def test_channel_medians_equal_numpy(n):
+    px = np.random.default_rng(n).integers(0, 256, (n, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(channel_medians(px), np.median(px, axis=0))
+
+
+def test_band_samples_cover_the_band_and_nothing_else():
+    shape, band = (60, 90), (9, 7, 12, 5)
+    hit = np.zeros(shape, int)
+    for r, c in band_samples(shape, band, target=10**9):  # no striding
+        hit[r, c] += 1
+    np.testing.assert_array_equal(hit, band_mask(shape, band).astype(int))  # each pixel once
+    n = sum(np.zeros(shape)[r, c].size for r, c in band_samples(shape, band, target=300))
+    assert 200 <= n <= 450
 
 
 def test_skin_band_stays_clear_of_every_calibration_lip():
