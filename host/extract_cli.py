@@ -15,7 +15,7 @@ from .calib import LipCalibration
 from .extract import Extractor
 from .frame_source import count_frames, iter_frames
 from .shape_model import LipShapeModel
-from .temporal import CoefficientTracker
+from .temporal import CoefficientTracker, parse_tracker_options
 
 
 def contour_line(index: int, name: str | None, found: bool, contour=None, error: str | None = None,
@@ -61,7 +61,8 @@ def main_extract(args: argparse.Namespace) -> int:
     # A sequence is tracked as the live run tracks it: lighting smoothed over frames and, with a
     # model, the coefficients filtered, outliers held. --independent treats every image alone.
     extractor = Extractor(calib, n_points=args.points, adapt_lighting=not args.fixed_thresholds)
-    tracker = None if (args.independent or model is None) else CoefficientTracker(model.n_components)
+    tracker = (None if (args.independent or model is None) else
+               CoefficientTracker(model.n_components, parse_tracker_options(args.tracker)))
     total = count_frames(source)
     out = Path(args.out)
     n_found = n_bad = n = 0

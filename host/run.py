@@ -28,7 +28,7 @@ from .extract import Extractor
 from .mapping import Mapping
 from .oak_source import OakSource, parse_source
 from .shape_model import LipShapeModel
-from .temporal import CoefficientTracker, TrackerConfig
+from .temporal import CoefficientTracker, parse_tracker_options
 
 
 class StageTimes:
@@ -91,7 +91,7 @@ def main_run(args: argparse.Namespace) -> int:
     if extractor.lighting is None and not args.fixed_thresholds:
         print(f"lipcap run: {args.calib} has no lighting reference (written before lighting adaptation); "
               "thresholds stay fixed — recalibrate to follow lighting changes", file=sys.stderr)
-    tracker = CoefficientTracker(model.n_components, TrackerConfig(hold_s=args.hold))
+    tracker = CoefficientTracker(model.n_components, parse_tracker_options(args.tracker, args.hold))
     faults = None
     if any((args.drop_every, args.light_sweep, args.stall_at >= 0, args.disconnect_at >= 0)):
         from lipcap.hil_sim.sim_device import Faults

@@ -22,6 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lipcap.errors import ConfigError
+from lipcap.typedconfig import from_dict
+
 
 @dataclass(frozen=True)
 class TrackerConfig:
@@ -81,6 +84,28 @@ class TrackedPose:
     alpha: np.ndarray | None
     state: str
     outlier: bool = False
+
+
+def parse_tracker_options(text: str | None, hold_s: float | None = None) -> TrackerConfig:
+    """A :class:`TrackerConfig` from ``"key=value,key=value"`` (the CLI's ``--tracker``).
+
+    Raises
+    ------
+    ConfigError
+        On a malformed item, an unknown key (the message lists the allowed ones) or a bad value.
+    """
+    data: dict = {}
+    for item in filter(None, (text or "").split(",")):
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--tracker: {item!r} is not key=value")
+        try:
+            data[key.strip()] = int(value) if key.strip() == "accept_after" else float(value)
+        except ValueError:
+            raise ConfigError(f"--tracker: {key.strip()}={value!r} is not a number") from None
+    if hold_s is not None:
+        data.setdefault("hold_s", hold_s)
+    return from_dict(TrackerConfig, data, where="--tracker")
 
 
 class CoefficientTracker:

@@ -182,3 +182,15 @@ def test_bench_e2e_reports_what_it_measured(models, tmp_path, capsys):
         assert p["camera_frames"] > 100 and p["cpu_ms_per_frame"] > 0 and p["rss_mb_start"] > 10
     printed = capsys.readouterr().out
     assert "capture → pixels" in printed and "ms/frame" in printed
+
+
+def test_closing_the_display_stops_a_looping_run_cleanly(models, tmp_path):
+    """As in the windowed demo: the display goes first (its --seconds stand in for closing the
+    window), then the run, looping the recording, gets SIGTERM: it stops, writes every frame's
+    line and its statistics, and exits 0."""
+    out = run_chain(models, tmp_path, bundled_recording(), run_args=["--loop"],
+                    display_args=["--fps", "20", "--size", "160x120"], display_seconds=4.0,
+                    until="display", timeout_s=60)
+    assert out.run_stats is not None and out.run_stats["frames"] == len(out.run_lines) > 40
+    assert out.run_lines[-1]["frame"] == len(out.run_lines) - 1  # looped frames keep counting
+    assert "lipcap run: done" in out.run_stderr

@@ -49,3 +49,21 @@ def test_tracker_holds_outliers_and_lost_lips():
 def test_bad_config():
     with pytest.raises(ValueError):
         TrackerConfig(min_cutoff_hz=0)
+
+
+def test_tracker_options_from_the_command_line():
+    from lipcap.errors import ConfigError
+    from lipcap.host.temporal import parse_tracker_options
+
+    c = parse_tracker_options("min_cutoff_hz=1.5, beta=0.5,accept_after=4", hold_s=0.8)
+    assert (c.min_cutoff_hz, c.beta, c.accept_after, c.hold_s) == (1.5, 0.5, 4, 0.8)
+    assert parse_tracker_options("hold_s=0.2", hold_s=0.8).hold_s == 0.2  # explicit key wins
+    assert parse_tracker_options(None) == TrackerConfig()
+    with pytest.raises(ConfigError, match="unknown key.*min_cutof.*allowed"):
+        parse_tracker_options("min_cutof=2")
+    with pytest.raises(ConfigError, match="not key=value"):
+        parse_tracker_options("beta")
+    with pytest.raises(ConfigError, match="not a number"):
+        parse_tracker_options("beta=fast")
+    with pytest.raises(ConfigError, match="positive"):
+        parse_tracker_options("min_cutoff_hz=0")
