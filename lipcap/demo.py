@@ -259,7 +259,7 @@ def _live_figures(live, opening, display_fps: float, headless: bool) -> dict:
         "non_finite_on_wire": int(sum(not np.all(np.isfinite(line.get("character", [0])))
                                       for line in live.run_lines)),
     }
-    if headless and np.isfinite(opening).all():
+    if headless and opening.size and np.isfinite(opening).all():  # recordings with a true opening
         rendered, true = opening_pairs(live, opening)
         if rendered.size > 2:
             fig["pearson_r_rendered_mouth_vs_true_opening"] = _r(np.corrcoef(rendered, true)[0, 1])

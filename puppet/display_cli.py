@@ -95,7 +95,6 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
     frame = 0
     latency = DurationHistogram()  # constant memory: a display runs for hours
     tick = threading.Event()
-    next_due = start
     try:
         while not stop.is_set():
             now = time.monotonic() - start
@@ -119,8 +118,7 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
             frame += 1
             if args.pace == "message":
                 # Draw as soon as a pose arrives, else at --fps (easing, "no signal").
-                next_due = time.monotonic() + 1.0 / args.fps
-                state.arrived.wait(max(0.0, next_due - time.monotonic()))
+                state.arrived.wait(1.0 / args.fps)
             else:
                 # Render at the display rate: wait for the next frame time.
                 delay = start + frame / args.fps - time.monotonic()
