@@ -67,12 +67,13 @@ def _pct(hist: DurationHistogram, q):
     return round(hist.percentile(q), 3) if len(hist) else None
 
 
-def run_summary(n, found, dropped, outliers, light_limited, elapsed_s, source, stages, e2e) -> dict:
+def run_summary(n, found, dropped, light_limited, elapsed_s, source, tracker, stages, e2e) -> dict:
     """What ``--stats`` writes at the end of a run: counts, rates, per-stage and end-to-end times."""
     return {
         "format": "lipcap.run-stats", "version": 1,
         "source": source.name, "source_fps": source.fps, "frames": n, "lips_found": found,
-        "dropped": dropped, "outliers_held": outliers, "light_beyond_calibration": light_limited,
+        "dropped": dropped, "outliers_held": tracker.outliers, "poses_clipped": tracker.clamped,
+        "light_beyond_calibration": light_limited,
         "seconds": round(elapsed_s, 3), "processed_fps": round(n / elapsed_s, 2),
         "stage_ms": {k: {"p50": _pct(v, 50), "p99": _pct(v, 99)} for k, v in stages.t.items()},
         "capture_to_sent_ms": {"p50": _pct(e2e, 50), "p99": _pct(e2e, 99), "max": _pct(e2e, 100)},
@@ -192,7 +193,8 @@ def main_run(args: argparse.Namespace) -> int:
                          + (f" (beyond calibration in {light_limited} frames)" if light_limited else "") + ";")
                 print(f"lipcap run: input {(n + dropped) / el:.1f} fps, {n / el:.1f} fps processed, "
                       f"lips in {found}/{n}, dropped {dropped}, "
-                      f"outliers held {tracker.outliers};{light} ms p50/p99: {stages.line()}; capture→sent "
+                      f"outliers held {tracker.outliers}, poses clipped {tracker.clamped};{light} ms p50/p99: "
+                      f"{stages.line()}; capture→sent "
                       f"p50 {e2e.percentile(50):.1f} p99 {e2e.percentile(99):.1f} ms", file=sys.stderr)
     finally:
         if sender is not None:
@@ -208,8 +210,8 @@ def main_run(args: argparse.Namespace) -> int:
         print(f"lipcap run: damaged input skipped: {e}", file=sys.stderr)
     el = max(time.monotonic() - t_start, 1e-9)
     if args.stats:
-        atomic_write(args.stats, json.dumps(run_summary(n, found, dropped, tracker.outliers, light_limited, el,
-                                                        source, stages, e2e), indent=2) + "\n")
+        summary = run_summary(n, found, dropped, light_limited, el, source, tracker, stages, e2e)
+        atomic_write(args.stats, json.dumps(summary, indent=2) + "\n")
     print(f"lipcap run: done: {n} frames ({n / el:.1f} fps), lips in {found}, dropped {dropped}, outliers held "
           f"{tracker.outliers}" + (f"; capture→sent p50 {e2e.percentile(50):.1f} ms, p99 "
                                    f"{e2e.percentile(99):.1f} ms" if len(e2e) else ""), file=sys.stderr)

@@ -13,7 +13,10 @@ timestamp and returns what to send:
   (not sent as a new pose) unless the jump persists for ``accept_after``
   frames, which makes it a real fast movement;
 - **lost lips**: the last pose is held for ``hold_s``, then the state becomes
-  ``"lost"`` (the display eases to its neutral pose).
+  ``"lost"`` (the display eases to its neutral pose);
+- **plausible range**: the filtered pose is clipped to ``±max_abs_sd``
+  standard deviations (the model's data spans about ±3), so a shape the model
+  never saw drives the puppet to its extreme, not beyond it.
 """
 from __future__ import annotations
 
@@ -35,12 +38,15 @@ class TrackerConfig:
     accept_after: int = 3
     max_residual_px: float = 4.0
     hold_s: float = 0.5
+    max_abs_sd: float = 4.0
 
     def __post_init__(self) -> None:
         if self.min_cutoff_hz <= 0 or self.d_cutoff_hz <= 0 or self.beta < 0:
             raise ValueError("cut-off frequencies must be positive and beta >= 0")
         if self.max_jump_sd <= 0 or self.accept_after < 1 or self.max_residual_px <= 0 or self.hold_s < 0:
             raise ValueError("max_jump_sd, accept_after, max_residual_px must be positive, hold_s >= 0")
+        if self.max_abs_sd <= 0:
+            raise ValueError("max_abs_sd must be positive")
 
 
 def _alpha(cutoff_hz: float, dt: float) -> float:
@@ -116,13 +122,14 @@ class CoefficientTracker:
         self._last_found: float | None = None
         self._jumps = 0
         self.outliers = 0
+        self.clamped = 0  # frames whose pose was clipped to ±max_abs_sd
 
     def update(self, alpha: np.ndarray | None, t: float, residual_px: float = 0.0) -> TrackedPose:
         """One frame at time ``t`` (seconds): ``alpha`` (n,) or None when no lips were found."""
         c = self.config
         if alpha is None or not np.all(np.isfinite(alpha)):
             if self.pose is not None and self._last_found is not None and t - self._last_found <= c.hold_s:
-                return TrackedPose(self.pose.copy(), "held")
+                return TrackedPose(self._plausible(self.pose), "held")
             self.filter.reset()
             self.pose = None
             return TrackedPose(None, "lost")
@@ -140,9 +147,14 @@ class CoefficientTracker:
         if outlier:
             self.outliers += 1
             if self.pose is not None:
-                return TrackedPose(self.pose.copy(), "held", outlier=True)
+                return TrackedPose(self._plausible(self.pose), "held", outlier=True)
             return TrackedPose(None, "lost", outlier=True)
         self._jumps = 0
         self._last_found = t
-        self.pose = self.filter(alpha, t)
-        return TrackedPose(self.pose.copy(), "tracking")
+        self.pose = self.filter(alpha, t)  # unclipped: jumps are judged against what was seen
+        sent = self._plausible(self.pose)
+        self.clamped += int(np.any(sent != self.pose))
+        return TrackedPose(sent, "tracking")
+
+    def _plausible(self, pose: np.ndarray) -> np.ndarray:
+        return np.clip(pose, -self.config.max_abs_sd, self.config.max_abs_sd)

@@ -31,13 +31,15 @@ class LinkStatus:
     dropped: int = 0
     state: str = "no signal"
     error: str | None = None
+    clamped: int = 0  # poses received beyond the character's plausible range
 
     def line(self) -> str:
         if self.error:
             return f"ERROR: {self.error}"
         seq = "-" if self.last_seq is None else str(self.last_seq)
         return (f"link {'up' if self.link_up else 'down'} | {self.rate_hz:4.1f} msg/s | seq {seq} | "
-                f"dropped {self.dropped} | {self.state}")
+                f"dropped {self.dropped}" + (f" | clamped {self.clamped}" if self.clamped else "")
+                + f" | {self.state}")
 
 
 @dataclass
@@ -52,6 +54,9 @@ class PoseFollower:
     def __post_init__(self) -> None:
         self.neutral = self.character.neutral_coefficients.copy()
         self.pose = self.neutral.copy()
+        # Beyond twice its most extreme key shape a mesh folds over itself: a sender's bug must
+        # not reach the screen as garbage, so poses are clipped here too.
+        self.limit = np.maximum(3.0, 2.0 * np.abs(self.character.coefficients).max(axis=1))
         self._last_msg: float | None = None
         self._last_found: float | None = None
         self._last_update: float | None = None
@@ -88,7 +93,8 @@ class PoseFollower:
             a = np.zeros(self.character.n_components)
             vals = np.asarray(msg.character[: self.character.n_components], dtype=np.float64)
             a[: vals.size] = vals
-            self.pose = a
+            self.pose = np.clip(a, -self.limit, self.limit)
+            self.status.clamped += int(np.any(self.pose != a))
             self._last_found = now
             self.status.state = "tracking"
         elif msg.type == STATUS:

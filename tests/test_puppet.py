@@ -107,6 +107,17 @@ def test_pose_follower_hold_ease_and_no_signal(dog):
     assert f2.status.state == "no signal" and "no signal" in f2.status.line()
 
 
+def test_a_pose_far_beyond_the_key_shapes_is_clipped_and_counted(dog):
+    f = PoseFollower(dog)
+    f.message(coeffs(1, 0, [80.0, -0.5], (), FLAG_FOUND), 0.0)  # a sender's bug, well-formed on the wire
+    pose = f.update(0.0)
+    assert pose[0] == f.limit[0] <= 2 * np.abs(dog.coefficients[0]).max() + 3 and pose[1] == -0.5
+    assert f.status.clamped == 1 and "clamped 1" in f.status.line()
+    f.message(coeffs(2, 0, dog.key_coefficients("open")[:2], (), FLAG_FOUND), 0.1)
+    np.testing.assert_allclose(f.update(0.1)[:2], dog.key_coefficients("open")[:2])  # key shapes pass as they are
+    assert f.status.clamped == 1
+
+
 def test_hello_from_another_character_is_an_error(dog):
     f = PoseFollower(dog)
     f.message(hello(0, 0, b"\x00" * 8, 2, 3, 15.0), 0.0)

@@ -67,3 +67,13 @@ def test_tracker_options_from_the_command_line():
         parse_tracker_options("beta=fast")
     with pytest.raises(ConfigError, match="positive"):
         parse_tracker_options("min_cutoff_hz=0")
+
+
+def test_pose_is_clipped_to_the_plausible_range():
+    tr = CoefficientTracker(2, TrackerConfig(max_abs_sd=4.0, min_cutoff_hz=1e3))  # ~no smoothing
+    tr.update(np.array([0.0, 0.0]), 0.0)
+    for k in range(1, 5):  # a persisting jump is accepted as real movement …
+        pose = tr.update(np.array([9.0, -1.0]), k / 60)
+    assert pose.state == "tracking"
+    np.testing.assert_allclose(pose.alpha, [4.0, -1.0], atol=1e-6)  # … but only up to 4 SD
+    assert tr.clamped >= 1
