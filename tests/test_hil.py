@@ -91,7 +91,8 @@ def test_puppet_mouth_follows_the_true_lip_opening(models, tmp_path):
     print(f"HIL: Pearson r(rendered mouth opening, true lip opening) = {r:.3f} over {rendered.size} frames")
     assert r >= 0.9, r
     # Nothing damaged or out of range reached the display.
-    assert "ERROR" not in display_err and "dropped 0" in display_err
+    assert "ERROR" not in display_err and "dropped 0" in display_err and "clamped" not in display_err
+    assert all(np.abs(s["coefficients"]).max() <= 4.0 for s in sent)
 
 
 def test_serial_unplugged_and_replugged_mid_run(models, tmp_path):
