@@ -229,6 +229,10 @@ def _add_puppet(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--out", help="with --headless: a folder for PNG frames, or FILE.mp4")
     d.add_argument("--size", default="640x480", help="window or frame size WxH (default 640x480)")
     d.add_argument("--fps", type=float, default=30.0, help="frames per second drawn (default 30)")
+    d.add_argument("--hold", type=float, default=0.5,
+                   help="seconds the last pose is held when the link falls silent or lips are lost (default 0.5)")
+    d.add_argument("--ease", type=float, default=0.25,
+                   help="time constant of the ease back to the neutral pose, seconds (default 0.25)")
     d.add_argument("--pace", choices=["fixed", "message"], default="fixed",
                    help="headless: 'fixed' draws at --fps (for a video); 'message' also draws the moment "
                         "a pose arrives (lowest latency)")

@@ -30,8 +30,9 @@ from .scene import PuppetScene
 class LiveState:
     """Messages from the reader thread, applied in the render loop."""
 
-    def __init__(self, character: Character, url: str, baud: int) -> None:
-        self.follower = PoseFollower(character)
+    def __init__(self, character: Character, url: str, baud: int, hold_s: float = 0.5,
+                 ease_s: float = 0.25) -> None:
+        self.follower = PoseFollower(character, hold_s=hold_s, signal_timeout_s=hold_s, ease_tau_s=ease_s)
         self._queue: queue.Queue = queue.Queue(maxsize=1000)
         self.receiver = Receiver(url, self._on_message, baudrate=baud,
                                  on_event=lambda k, d: print(f"lipcap display: link {k}: {d}", file=sys.stderr))
@@ -145,7 +146,9 @@ def run_window(args, character, state: LiveState, stop: threading.Event) -> int:
 
 def main_display(args: argparse.Namespace) -> int:
     character = Character.load(args.character or default_character_path())
-    state = LiveState(character, args.link, args.baud)
+    if args.hold < 0 or args.ease < 0:
+        raise ConfigError("--hold and --ease must be >= 0 seconds")
+    state = LiveState(character, args.link, args.baud, hold_s=args.hold, ease_s=args.ease)
     stop = _stop_event()
     state.receiver.start()
     try:

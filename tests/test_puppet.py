@@ -190,6 +190,7 @@ def test_headless_display_over_a_virtual_serial_pair(tmp_path, dog, gl):
     with VirtualSerialPair(115200) as pair:
         proc = subprocess.Popen([sys.executable, "-m", "lipcap.cli", "display", "--headless", "--link",
                                  pair.b_path, "--seconds", "4", "--fps", "10", "--size", "160x120",
+                                 "--hold", "0.3", "--ease", "0.1",
                                  "--out", str(tmp_path / "frames")],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         ident = bytes.fromhex(dog.identity())[:8]
@@ -216,3 +217,5 @@ def test_message_pace_refuses_a_video(tmp_path, capsys):
                  "--out", str(tmp_path / "x.mp4"), "--seconds", "1"]) == 2
     assert "--pace message" in capsys.readouterr().err
     assert not (tmp_path / "x.mp4").exists()
+    assert main(["display", "--headless", "--link", "loop://", "--ease", "-1", "--seconds", "1"]) == 2
+    assert "--ease" in capsys.readouterr().err
