@@ -48,7 +48,7 @@ def main_evaluate(args: argparse.Namespace) -> int:
         calib = calibrate_thresholds(train, margin=args.margin).calibration
         res = Extractor(calib)(frames[a.frame])
         err = contour_error(res.contour, a.outer) if res.found else None
-        rows.append({"frame": a.frame, "found": res.found, "error_px": err,
+        rows.append({"frame": a.frame, "found": res.found, "at_roi_edge": res.at_roi_edge, "error_px": err,
                      "error_pct_of_width": None if err is None else 100 * err / a.width,
                      "lip_width_px": a.width, "calibrated_on": [b.frame for b in anns if b.frame != a.frame]})
         label = f"frame {a.frame} held out: " + (f"{err:.2f} px = {100 * err / a.width:.1f} % of width"
@@ -58,19 +58,21 @@ def main_evaluate(args: argparse.Namespace) -> int:
         view = Roi(max(cx - 80, 0), max(cy - 45, 0), 160, 90)
         tiles.append(_crop_view(frames[a.frame], res.contour, a.outer, view, label))
         print(f"frame {a.frame:4d}: " + (f"error {err:.2f} px ({100 * err / a.width:.1f} % of the "
-                                          f"{a.width:.0f} px lip width)" if err is not None else "lips not found"))
+                                          f"{a.width:.0f} px lip width)" if err is not None else "lips not found")
+              + ("; the lips reach the ROI's edge" if res.at_roi_edge else ""))
     errs = np.array([r["error_pct_of_width"] for r in rows if r["error_pct_of_width"] is not None])
 
     # The whole clip with thresholds from every annotated frame.
     calib = calibrate_thresholds(list(labelled.values()), margin=args.margin).calibration
     calib.save(out / "calib.json")
     extractor = Extractor(calib)
-    found = 0
+    found = at_edge = 0
     writer = None
     with (out / "contours.jsonl").open("w") as fh:
         for k, f in enumerate(tqdm(frames, unit="frame", file=sys.stderr, desc="clip", disable=None)):
             res = extractor(f)
             found += res.found
+            at_edge += res.at_roi_edge
             fh.write(json.dumps({"frame": k, "found": bool(res.found), "contour": None if not res.found else
                                  np.round(res.contour, 3).tolist()}) + "\n")
             img = _crop_view(f, res.contour, None, calib.roi, f"frame {k}")
@@ -85,12 +87,12 @@ def main_evaluate(args: argparse.Namespace) -> int:
     summary = {"held_out": rows,
                "held_out_error_pct_of_width": {"mean": float(errs.mean()) if errs.size else None,
                                                "max": float(errs.max()) if errs.size else None},
-               "clip_frames": len(frames), "clip_frames_found": found,
+               "clip_frames": len(frames), "clip_frames_found": found, "clip_frames_at_roi_edge": at_edge,
                "note": "found is not correct: frames with a hand over the mouth or the mouth "
                        "outside the calibrated ROI are found wrongly or not at all (the clip is not a head rig)"}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"held-out error: mean {summary['held_out_error_pct_of_width']['mean']:.1f} %, max "
           f"{summary['held_out_error_pct_of_width']['max']:.1f} % of the lip width over {errs.size} frames; "
-          f"lips found in {found}/{len(frames)} clip frames")
+          f"lips found in {found}/{len(frames)} clip frames, reaching the ROI's edge in {at_edge}")
     print(f"wrote {out}/held_out.png, clip_overlay.mp4, contours.jsonl, calib.json, summary.json")
     return 0

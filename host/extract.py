@@ -38,6 +38,9 @@ class Extraction:
         B, G, R gains lighting adaptation applied (None: not adapted).
     light_limited : bool
         The light was beyond the calibrated range; the gains were clipped.
+    at_roi_edge : bool
+        The kept lip regions touch the ROI's border: the mouth reaches beyond
+        the calibrated ROI and the contour there is the ROI's edge, not the lip's.
     """
 
     found: bool
@@ -46,6 +49,7 @@ class Extraction:
     roi: Roi
     light_gains: tuple[float, float, float] | None = None
     light_limited: bool = False
+    at_roi_edge: bool = False
 
 
 def crop_roi(image: np.ndarray, roi: Roi) -> np.ndarray:
@@ -127,8 +131,10 @@ def extract_contour(
         timings["contour"] = time.perf_counter() - t2
     if contour is None:
         return Extraction(False, None, regions.mask, roi)
+    x0, y0, x1, y1 = regions.bbox
+    edge = x0 == 0 or y0 == 0 or x1 == roi.w - 1 or y1 == roi.h - 1
     contour = contour + np.array([roi.x, roi.y], dtype=np.float64)
-    return Extraction(True, contour, regions.mask, roi)
+    return Extraction(True, contour, regions.mask, roi, at_roi_edge=bool(edge))
 
 
 class Extractor:

@@ -65,7 +65,7 @@ def main_extract(args: argparse.Namespace) -> int:
                CoefficientTracker(model.n_components, parse_tracker_options(args.tracker)))
     total = count_frames(source)
     out = Path(args.out)
-    n_found = n_bad = n = 0
+    n_found = n_bad = n_edge = n = 0
     with out.open("w") as fh, tqdm(total=total, unit="frame", file=sys.stderr,
                                    desc="extract", disable=None) as bar:
         for frame in iter_frames(source):
@@ -85,6 +85,9 @@ def main_extract(args: argparse.Namespace) -> int:
                     coeffs = pose.alpha
                 line = contour_line(frame.index, frame.name, result.found, result.contour,
                                     coefficients=coeffs)
+                if result.at_roi_edge:
+                    line["at_roi_edge"] = True
+                    n_edge += 1
                 n_found += result.found
             if pose is not None:
                 line["timestamp"] = round(t, 6)
@@ -98,4 +101,8 @@ def main_extract(args: argparse.Namespace) -> int:
             f"tracked at {fps:g} fps" + (f", outliers held {tracker.outliers}" if tracker else ""))
     print(f"lipcap extract: {n} frames ({mode}), lips found in {n_found}, unreadable {n_bad} → {out}",
           file=sys.stderr)
+    if n_edge:
+        print(f"lipcap extract: in {n_edge} frames the lips reach the calibrated ROI's edge (\"at_roi_edge\"): "
+              "the contour there follows the ROI, not the lip; recalibrate with a wider --margin",
+              file=sys.stderr)
     return 0

@@ -67,11 +67,12 @@ def _pct(hist: DurationHistogram, q):
     return round(hist.percentile(q), 3) if len(hist) else None
 
 
-def run_summary(n, found, dropped, light_limited, elapsed_s, source, tracker, stages, e2e) -> dict:
+def run_summary(n, found, at_edge, dropped, light_limited, elapsed_s, source, tracker, stages, e2e) -> dict:
     """What ``--stats`` writes at the end of a run: counts, rates, per-stage and end-to-end times."""
     return {
         "format": "lipcap.run-stats", "version": 1,
         "source": source.name, "source_fps": source.fps, "frames": n, "lips_found": found,
+        "lips_at_roi_edge": at_edge,
         "dropped": dropped, "outliers_held": tracker.outliers, "poses_clipped": tracker.clamped,
         "light_beyond_calibration": light_limited,
         "seconds": round(elapsed_s, 3), "processed_fps": round(n / elapsed_s, 2),
@@ -119,7 +120,7 @@ def main_run(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda s, f: stop.set())
     out = open(args.out, "w") if args.out else None
     stages, e2e = StageTimes(), DurationHistogram()
-    n = found = dropped = light_limited = 0
+    n = found = dropped = light_limited = at_edge = 0
     parts: dict[str, float] = {}
     last_seq = None
     seq_out = 0
@@ -144,6 +145,7 @@ def main_run(args: argparse.Namespace) -> int:
             t1 = time.perf_counter()
             res = extractor(frame.image, roi_applied=roi_applied, t=frame.timestamp_s, timings=parts)
             light_limited += res.light_limited
+            at_edge += res.at_roi_edge
             t2 = time.perf_counter()
             alpha = model.project(res.contour) if res.found else None
             residual = model.residual_px(res.contour) if res.found else 0.0
@@ -175,6 +177,8 @@ def main_run(args: argparse.Namespace) -> int:
             if out is not None:
                 line = {"frame": frame.seq, "timestamp": round(frame.timestamp_s, 6), "found": bool(res.found),
                         "state": pose.state}
+                if res.at_roi_edge:
+                    line["at_roi_edge"] = True
                 if res.light_gains is not None:
                     line["light_gains"] = [round(g, 4) for g in res.light_gains]
                 if pose.alpha is not None:
@@ -192,7 +196,8 @@ def main_run(args: argparse.Namespace) -> int:
                          " light gains B/G/R " + "/".join(f"{g:.2f}" for g in res.light_gains)
                          + (f" (beyond calibration in {light_limited} frames)" if light_limited else "") + ";")
                 print(f"lipcap run: input {(n + dropped) / el:.1f} fps, {n / el:.1f} fps processed, "
-                      f"lips in {found}/{n}, dropped {dropped}, "
+                      f"lips in {found}/{n}" + (f" ({at_edge} at the ROI edge: recalibrate with a wider "
+                                                f"margin)" if at_edge else "") + f", dropped {dropped}, "
                       f"outliers held {tracker.outliers}, poses clipped {tracker.clamped};{light} ms p50/p99: "
                       f"{stages.line()}; capture→sent "
                       f"p50 {e2e.percentile(50):.1f} p99 {e2e.percentile(99):.1f} ms", file=sys.stderr)
@@ -210,7 +215,7 @@ def main_run(args: argparse.Namespace) -> int:
         print(f"lipcap run: damaged input skipped: {e}", file=sys.stderr)
     el = max(time.monotonic() - t_start, 1e-9)
     if args.stats:
-        summary = run_summary(n, found, dropped, light_limited, el, source, tracker, stages, e2e)
+        summary = run_summary(n, found, at_edge, dropped, light_limited, el, source, tracker, stages, e2e)
         atomic_write(args.stats, json.dumps(summary, indent=2) + "\n")
     print(f"lipcap run: done: {n} frames ({n / el:.1f} fps), lips in {found}, dropped {dropped}, outliers held "
           f"{tracker.outliers}" + (f"; capture→sent p50 {e2e.percentile(50):.1f} ms, p99 "

@@ -51,3 +51,18 @@ def test_frame_without_lips_is_not_found(calibrated):
     skin = np.ascontiguousarray(np.broadcast_to(f.image[5, 5], f.image.shape))
     res = extract_contour(skin, result.calibration)
     assert not res.found and res.contour is None
+
+
+def test_lips_reaching_the_roi_edge_are_flagged(calibrated):
+    """A mouth that slid past the calibrated ROI still gives a contour, but part of it is the ROI's
+    edge: the extraction says so (the run and extract report it)."""
+    lips, result = calibrated
+    calib = result.calibration
+    f = next(generate_sequence(1, seed=305, lips=lips, subject=SUBJECT))
+    ex = Extractor(calib)
+    assert not ex(f.image).at_roi_edge
+    top = int(np.nonzero(f.lip_mask.any(axis=1))[0][0])
+    shift = top - calib.roi.y + 6  # the upper lip now starts 6 rows above the ROI
+    moved = np.roll(f.image, -shift, axis=0)
+    res = ex(moved)
+    assert res.found and res.at_roi_edge
