@@ -13,8 +13,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from lipcap.host.calib import Roi
 from lipcap.host.lighting import LightingAdapter, LightingReference, apply_gains, band_mask, skin_band_widths
+from lipcap.host.metrics import mask_iou
 from lipcap.host.regions import keep_lip_regions
 from lipcap.host.threshold import HSIThresholds, lip_mask
 
@@ -22,11 +22,6 @@ from lipcap.host.threshold import HSIThresholds, lip_mask
 DIMMER = (0.9, 0.8, 0.7, 0.6, 0.5, 0.45, 0.4, 0.35, 0.3)
 BRIGHTER = (1.1, 1.2, 1.3, 1.45, 1.6, 1.8, 2.0, 2.3, 2.6)
 IOU_DROP = 0.05
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.count_nonzero(a | b)
-    return 1.0 if union == 0 else np.count_nonzero(a & b) / union
 
 
 def learn_lighting(crops: Sequence[np.ndarray], masks: Sequence[np.ndarray], thr: HSIThresholds,
@@ -56,7 +51,7 @@ def learn_lighting(crops: Sequence[np.ndarray], masks: Sequence[np.ndarray], thr
             lit = apply_gains(c, np.full(3, light)) if light != 1.0 else c
             if adapt:
                 lit = LightingAdapter(wide, 0.0)(lit)
-            vals.append(_iou(keep_lip_regions(lip_mask(lit, thr), min_area, max_area).mask, m))
+            vals.append(mask_iou(keep_lip_regions(lip_mask(lit, thr), min_area, max_area).mask, m))
         return float(np.mean(vals))
 
     base = score(1.0, False)

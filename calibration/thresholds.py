@@ -34,6 +34,7 @@ import numpy as np
 from lipcap.errors import DatasetError
 from lipcap.host.calib import LipCalibration, Roi
 from lipcap.host.hsi import bgr_to_hsi
+from lipcap.host.metrics import mask_iou
 from lipcap.host.threshold import HSIThresholds, lip_mask
 
 from .lighting import learn_lighting
@@ -194,11 +195,6 @@ def _box_to_thresholds(p: Sequence[int]) -> HSIThresholds:
     )
 
 
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    """Intersection over union of two boolean masks (1.0 when both are empty)."""
-    union = np.count_nonzero(a | b)
-    return 1.0 if union == 0 else np.count_nonzero(a & b) / union
-
 
 def _choose_min_area(frames, roi, thr) -> tuple[int, list[float]]:
     crops = [(f.image[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w],
@@ -216,7 +212,7 @@ def _choose_min_area(frames, roi, thr) -> tuple[int, list[float]]:
         vals = []
         for labels, areas, m in per_frame:
             keep = np.concatenate([[False], areas >= ma])
-            vals.append(iou(keep[labels], m))
+            vals.append(mask_iou(keep[labels], m))
         scores.append(float(np.mean(vals)))
     scores = np.asarray(scores)
     good = np.flatnonzero(scores >= scores.max() - 1e-3)
@@ -228,7 +224,7 @@ def _choose_min_area(frames, roi, thr) -> tuple[int, list[float]]:
     final = []
     for labels, areas, m in per_frame:
         keep = np.concatenate([[False], areas >= min_area])
-        final.append(iou(keep[labels], m))
+        final.append(mask_iou(keep[labels], m))
     return min_area, final
 
 

@@ -79,26 +79,6 @@ def band_mask(shape: tuple[int, int], band: Sequence[int]) -> np.ndarray:
     return m
 
 
-def skin_colour(crop: np.ndarray, band: Sequence[int]) -> np.ndarray:
-    """Median B, G, R of the skin band of one ROI crop.
-
-    Parameters
-    ----------
-    crop : ndarray, shape (h, w, 3), uint8
-    band : (left, top, right, bottom)
-
-    Returns
-    -------
-    ndarray, shape (3,), float64
-    """
-    if crop.ndim != 3 or crop.shape[2] != 3:
-        raise InputArrayError(f"crop must be (h, w, 3) BGR, got shape {crop.shape}")
-    pixels = crop[band_mask(crop.shape[:2], band)]
-    if pixels.size == 0:
-        raise InputArrayError(f"the skin band {tuple(band)} holds no pixel of a {crop.shape[1]}x{crop.shape[0]} crop")
-    return np.median(pixels, axis=0).astype(np.float64)
-
-
 def apply_gains(crop: np.ndarray, gains: np.ndarray) -> np.ndarray:
     """``crop`` with channel k multiplied by ``gains[k]`` (rounded to nearest, clipped to 0..255).
 

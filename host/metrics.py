@@ -77,3 +77,9 @@ def contour_error(extracted: np.ndarray, truth: np.ndarray, samples: int = 1000)
     a = point_to_polyline_distance(extracted, truth).mean()
     b = point_to_polyline_distance(dense_truth, extracted).mean()
     return float(0.5 * (a + b))
+
+
+def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two boolean masks of one shape (1.0 when both are empty)."""
+    union = np.count_nonzero(a | b)
+    return 1.0 if union == 0 else np.count_nonzero(a & b) / union

@@ -9,7 +9,7 @@ from lipcap.errors import FileFormatError
 from lipcap.host.calib import LipCalibration
 from lipcap.host.extract import Extractor
 from lipcap.host.lighting import (DEADBAND, LightingAdapter, LightingReference, apply_gains, band_mask,
-                                  band_samples, channel_medians, skin_band_widths, skin_colour)
+                                  band_samples, channel_medians, skin_band_widths)
 from lipcap.host.metrics import contour_error
 
 from lipcap.hil_sim.synth import generate_sequence
@@ -65,11 +65,14 @@ def test_skin_band_stays_clear_of_every_calibration_lip():
     assert m[:, :9].all() and m[:7].all() and m[:, -12:].all() and m[-7:].all()
 
 
-def test_skin_colour_is_the_band_median():
+def test_skin_estimate_ignores_the_lips_and_specks_in_the_band():
     crop = np.full((20, 30, 3), 100, np.uint8)
     crop[5:15, 5:25] = (0, 0, 255)  # "lips" inside, outside the band
     crop[0, :3] = 250  # a few bright specks in the band do not move a median
-    np.testing.assert_array_equal(skin_colour(crop, (4, 4, 4, 4)), [100, 100, 100])
+    ad = LightingAdapter(LightingReference((100.0, 100.0, 100.0), (4, 4, 4, 4)), time_constant_s=0.0)
+    assert ad(crop) is crop and np.all(ad.gains == 1.0)
+    ad(crop // 2)  # half the light: gains of 2
+    np.testing.assert_allclose(ad.gains, 2.0)
 
 
 def test_calibration_learns_the_skin_reference_and_wider_bounds_than_the_box_alone(natural):
