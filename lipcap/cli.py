@@ -13,6 +13,12 @@ from . import __version__
 from .errors import LipcapError
 
 
+# Every field of lipcap.host.temporal.TrackerConfig (tests/test_cli.py checks the list is whole).
+TRACKER_HELP = ("temporal filter settings, e.g. min_cutoff_hz=1.5,beta=0.5 (keys: min_cutoff_hz, beta, "
+                "d_cutoff_hz, max_jump_sd, accept_after, max_residual_px, hold_s, max_abs_sd; "
+                "see host/temporal.py)")
+
+
 def _add_extract(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "extract",
@@ -31,8 +37,7 @@ def _add_extract(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float,
                    help="frame rate of a folder of images (default: the recording's or video's own, else 30)")
     p.add_argument("--fixed-thresholds", action="store_true", help="do not adapt the thresholds to lighting")
-    p.add_argument("--tracker", metavar="KEY=VALUE,…", help="temporal filter settings, e.g. min_cutoff_hz=1.5,beta=0.5 (keys: min_cutoff_hz, beta, "
-                   "d_cutoff_hz, max_jump_sd, accept_after, max_residual_px, hold_s; see host/temporal.py)")
+    p.add_argument("--tracker", metavar="KEY=VALUE,…", help=TRACKER_HELP)
     p.set_defaults(func=_run("lipcap.host.extract_cli", "main_extract"))
 
 
@@ -318,8 +323,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stats", help="write the run's figures (rates, stage and end-to-end times) as JSON here")
     p.add_argument("--contours", action="store_true", help='--out lines also hold the "contour" points')
     p.add_argument("--hold", type=float, default=0.5, help="seconds a pose is held when lips are lost")
-    p.add_argument("--tracker", metavar="KEY=VALUE,…", help="temporal filter settings, e.g. min_cutoff_hz=1.5,beta=0.5 (keys: min_cutoff_hz, beta, "
-                   "d_cutoff_hz, max_jump_sd, accept_after, max_residual_px, hold_s; see host/temporal.py)")
+    p.add_argument("--tracker", metavar="KEY=VALUE,…", help=TRACKER_HELP)
     p.add_argument("--report-every", type=float, default=2.0, help="seconds between statistics lines")
     p.add_argument("--fixed-thresholds", action="store_true",
                    help="do not adapt the colour thresholds to lighting changes (see lipcap/host/lighting.py)")

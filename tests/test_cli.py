@@ -153,3 +153,12 @@ def test_run_command_offline(tmp_path, capsys):
     assert "done: 120 frames" in err and "lips in 120" in err
     assert main(["run", "--source", "usb", "--calib", str(d / "calib.json"), "--model",
                  str(d / "lip_model.npz")]) == 2
+
+
+def test_tracker_help_names_every_setting():
+    import dataclasses
+
+    from lipcap.cli import TRACKER_HELP
+    from lipcap.host.temporal import TrackerConfig
+
+    assert all(f.name in TRACKER_HELP for f in dataclasses.fields(TrackerConfig))
