@@ -194,6 +194,9 @@ def calibrate_from_recording(rec, out: Path):
         "lip_model_explained_variance": [_r(v) for v in model.explained_variance_ratio[:LIP_COMPONENTS]],
         "mapping_key_residual_sd": None if mapping is None else [round(v, 3) for v in mapping.meta["residual"]],
     }
+    if characters is not None and opening.size and np.isfinite(opening).all():
+        # Offline, before any link or display: the mapped coefficient against the true opening.
+        figures["pearson_r_dog_jaw_vs_true_opening"] = _r(np.corrcoef(characters[:, 0], opening[found_idx])[0, 1])
     return model, mapping, figures
 
 
@@ -271,7 +274,9 @@ def _print_summary(out: Path, summary: dict) -> None:
     print(f"calibration: {c['calibration_frames']} masked frames (IoU {c['calibration_mean_iou']}); contour "
           f"error on {c['scored_frames']} held-out frames median {c['contour_error_px']['median']} px, p95 "
           f"{c['contour_error_px']['p95']} px; lip model explains "
-          + ", ".join(f"{100 * v:.1f} %" for v in c["lip_model_explained_variance"]))
+          + ", ".join(f"{100 * v:.1f} %" for v in c["lip_model_explained_variance"])
+          + (f"; dog's first coefficient vs true opening r = {c['pearson_r_dog_jaw_vs_true_opening']:.3f}"
+             if "pearson_r_dog_jaw_vs_true_opening" in c else ""))
     live = summary["live"]
     if isinstance(live, dict):
         cs, cp = live["capture_to_sent_ms"] or {}, live["capture_to_pixels_ms"]

@@ -40,6 +40,7 @@ def test_demo_calibrates_then_runs_the_live_chain(models):
     c = summary["calibration"]
     assert c["lips_found"] == summary["frames"] == 120
     assert c["contour_error_px"]["median"] <= 0.5 and c["contour_error_px"]["p95"] <= 1.0
+    assert abs(c["pearson_r_dog_jaw_vs_true_opening"]) >= 0.9  # the mapping, offline
     live = summary["live"]
     assert live["frames"] == 120 and live["lips_found"] == 120 and live["dropped"] == 0
     assert live["non_finite_on_wire"] == 0
