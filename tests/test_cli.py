@@ -1,4 +1,5 @@
 """The lipcap command, run as a user would (in-process for speed, and once as a subprocess)."""
+import argparse
 import json
 import subprocess
 import sys
@@ -15,7 +16,7 @@ COMMANDS = [[], ["demo"], ["extract"], ["calibrate"], ["calibrate", "thresholds"
             ["bench", "link"], ["link"], ["link", "selftest"], ["link", "encode"], ["link", "decode"],
             ["calibrate", "shape"], ["calibrate", "mapping"], ["bench", "display"], ["display"], ["render"],
             ["character"], ["character", "show"], ["pipeline"], ["pipeline", "show"], ["replay"],
-            ["bench", "sim"], ["record"], ["run"]]
+            ["bench", "sim"], ["bench", "e2e"], ["record"], ["run"]]
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "lipcap")
@@ -32,9 +33,17 @@ def test_console_script_runs():
     assert out.returncode == 0 and out.stdout.startswith("lipcap ")
 
 
+def _command_paths(parser, prefix=()):
+    yield list(prefix)
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _command_paths(sub, prefix + (name,))
+
+
 def test_every_subparser_is_listed():
-    names = set(build_parser()._subparsers._group_actions[0].choices)
-    assert {"demo", "extract", "calibrate", "synth", "bench"} <= names
+    """COMMANDS (whose --help is checked above) holds every command the parser has."""
+    assert sorted(_command_paths(build_parser())) == sorted(COMMANDS)
 
 
 @pytest.fixture(scope="module")
