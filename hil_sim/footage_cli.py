@@ -13,10 +13,14 @@ from tqdm import tqdm
 from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
 from lipcap.host.calib import Roi
 from lipcap.host.extract import Extractor
+from lipcap.host.roi_follow import RoiFollower
 from lipcap.host.metrics import contour_error
 from lipcap.overlay import overlay
 
 from .footage import fetch_clip, load_annotations, read_video
+
+
+CLIP_FPS = 24.0  # the py-feat clip's rate
 
 
 def main_fetch(args: argparse.Namespace) -> int:
@@ -66,19 +70,22 @@ def main_evaluate(args: argparse.Namespace) -> int:
     calib = calibrate_thresholds(list(labelled.values()), margin=args.margin).calibration
     calib.save(out / "calib.json")
     extractor = Extractor(calib)
+    follower = RoiFollower(calib.roi, calib.frame_size) if args.follow_roi else None
     found = at_edge = 0
     writer = None
     with (out / "contours.jsonl").open("w") as fh:
         for k, f in enumerate(tqdm(frames, unit="frame", file=sys.stderr, desc="clip", disable=None)):
-            res = extractor(f)
+            res = extractor(f, t=k / CLIP_FPS, roi=None if follower is None else follower.roi)
+            if follower is not None:
+                follower.update(res.found, res.at_roi_edge, res.mask)
             found += res.found
             at_edge += res.at_roi_edge
             fh.write(json.dumps({"frame": k, "found": bool(res.found), "contour": None if not res.found else
                                  np.round(res.contour, 3).tolist()}) + "\n")
-            img = _crop_view(f, res.contour, None, calib.roi, f"frame {k}")
+            img = _crop_view(f, res.contour, None, res.roi, f"frame {k}")
             if writer is None:
                 writer = cv2.VideoWriter(str(out / "clip_overlay.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
-                                         24.0, (img.shape[1], img.shape[0]))
+                                         CLIP_FPS, (img.shape[1], img.shape[0]))
             writer.write(img)
     writer.release()
     sheet = np.vstack([np.hstack(tiles[i : i + 2]) if i + 1 < len(tiles) else
@@ -93,6 +100,7 @@ def main_evaluate(args: argparse.Namespace) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"held-out error: mean {summary['held_out_error_pct_of_width']['mean']:.1f} %, max "
           f"{summary['held_out_error_pct_of_width']['max']:.1f} % of the lip width over {errs.size} frames; "
-          f"lips found in {found}/{len(frames)} clip frames, reaching the ROI's edge in {at_edge}")
+          f"lips found in {found}/{len(frames)} clip frames, reaching the ROI's edge in {at_edge}"
+          + (f" (ROI followed: moved on {follower.moves} frames)" if follower else ""))
     print(f"wrote {out}/held_out.png, clip_overlay.mp4, contours.jsonl, calib.json, summary.json")
     return 0

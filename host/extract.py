@@ -70,6 +70,13 @@ def crop_roi(image: np.ndarray, roi: Roi) -> np.ndarray:
     return image[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w]
 
 
+def _same_size(roi: Roi, calibrated: Roi) -> Roi:
+    if (roi.w, roi.h) != (calibrated.w, calibrated.h):
+        raise InputArrayError(f"a moved ROI must keep the calibration's size {calibrated.w}x{calibrated.h}, "
+                              f"got {roi.w}x{roi.h}")
+    return roi
+
+
 def _checked_crop(image: np.ndarray, roi: Roi) -> np.ndarray:
     """``image`` itself, checked to be a BGR crop the size of the ROI."""
     check_bgr_image(image)
@@ -89,6 +96,7 @@ def extract_contour(
     roi_applied: bool = False,
     masker=None,
     timings: dict | None = None,
+    roi: Roi | None = None,
 ) -> Extraction:
     """Outer lip contour of one frame.
 
@@ -110,12 +118,15 @@ def extract_contour(
         calibration's thresholds (an :class:`Extractor` passes its lookup table).
     timings : dict, optional
         Filled with the seconds spent in ``"threshold"``, ``"regions"`` and ``"contour"``.
+    roi : Roi, optional
+        Where to look instead of the calibration's ROI (same size: a followed ROI,
+        see :mod:`lipcap.host.roi_follow`).
 
     Returns
     -------
     Extraction
     """
-    roi = calib.roi
+    roi = calib.roi if roi is None else _same_size(roi, calib.roi)
     t0 = time.perf_counter()
     crop = _checked_crop(image, roi) if roi_applied else crop_roi(image, roi)
     candidates = masker(crop) if masker is not None else lip_mask(crop, calib.thresholds)
@@ -169,21 +180,22 @@ class Extractor:
                          if adapt_lighting and calib.lighting is not None else None)
 
     def __call__(self, image: np.ndarray, roi_applied: bool = False, t: float | None = None,
-                 timings: dict | None = None) -> Extraction:
+                 timings: dict | None = None, roi: Roi | None = None) -> Extraction:
         """Extract one frame; see :func:`extract_contour`. ``t``: its timestamp (seconds),
         so the lighting estimate is smoothed over consecutive frames; ``timings`` also gets
-        ``"lighting"``."""
+        ``"lighting"``; ``roi``: a followed ROI instead of the calibration's."""
         if self.lighting is None:
             if timings is not None:
                 timings["lighting"] = 0.0
             return extract_contour(image, self.calib, self.n_points, self.subpixel,
-                                   roi_applied, masker=self._lut, timings=timings)
+                                   roi_applied, masker=self._lut, timings=timings, roi=roi)
         t0 = time.perf_counter()
-        crop = _checked_crop(image, self.calib.roi) if roi_applied else crop_roi(image, self.calib.roi)
+        where = self.calib.roi if roi is None else _same_size(roi, self.calib.roi)
+        crop = _checked_crop(image, where) if roi_applied else crop_roi(image, where)
         lit = self.lighting(crop, t)
         if timings is not None:
             timings["lighting"] = time.perf_counter() - t0
         res = extract_contour(lit, self.calib, self.n_points, self.subpixel, True, masker=self._lut,
-                              timings=timings)
+                              timings=timings, roi=where)
         return replace(res, light_gains=tuple(float(g) for g in self.lighting.gains),
                        light_limited=self.lighting.limited)

@@ -14,6 +14,7 @@ from lipcap.errors import ConfigError
 from .calib import LipCalibration
 from .extract import Extractor
 from .frame_source import count_frames, iter_frames
+from .roi_follow import RoiFollower
 from .shape_model import LipShapeModel
 from .temporal import CoefficientTracker, parse_tracker_options
 
@@ -63,6 +64,10 @@ def main_extract(args: argparse.Namespace) -> int:
     extractor = Extractor(calib, n_points=args.points, adapt_lighting=not args.fixed_thresholds)
     tracker = (None if (args.independent or model is None) else
                CoefficientTracker(model.n_components, parse_tracker_options(args.tracker)))
+    if args.follow_roi and args.independent:
+        raise ConfigError("--follow-roi follows the mouth from frame to frame; it needs a sequence, "
+                          "not --independent images")
+    follower = RoiFollower(calib.roi, calib.frame_size) if args.follow_roi else None
     total = count_frames(source)
     out = Path(args.out)
     n_found = n_bad = n_edge = n = 0
@@ -77,7 +82,9 @@ def main_extract(args: argparse.Namespace) -> int:
                 n_bad += 1
                 pose = tracker.update(None, t) if tracker is not None else None
             else:
-                result = extractor(frame.image, t=t)
+                result = extractor(frame.image, t=t, roi=None if follower is None else follower.roi)
+                if follower is not None:
+                    follower.update(result.found, result.at_roi_edge, result.mask)
                 coeffs = model.project(result.contour) if (model is not None and result.found) else None
                 pose = None
                 if tracker is not None:
@@ -98,7 +105,8 @@ def main_extract(args: argparse.Namespace) -> int:
             n += 1
             bar.update(1)
     mode = ("independent frames" if args.independent else
-            f"tracked at {fps:g} fps" + (f", outliers held {tracker.outliers}" if tracker else ""))
+            f"tracked at {fps:g} fps" + (f", outliers held {tracker.outliers}" if tracker else "")
+            + (f", ROI moved on {follower.moves} frames, by {follower.offset} in all" if follower else ""))
     print(f"lipcap extract: {n} frames ({mode}), lips found in {n_found}, unreadable {n_bad} → {out}",
           file=sys.stderr)
     if n_edge:

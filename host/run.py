@@ -27,6 +27,7 @@ from .calib import LipCalibration
 from .extract import Extractor
 from .mapping import Mapping
 from .oak_source import OakSource, parse_source
+from .roi_follow import RoiFollower
 from .shape_model import LipShapeModel
 from .temporal import CoefficientTracker, parse_tracker_options
 
@@ -102,6 +103,10 @@ def main_run(args: argparse.Namespace) -> int:
                         light_period_s=args.light_period, light_cycles=args.light_cycles, stall_at=args.stall_at,
                         stall_s=args.stall_s, disconnect_at=args.disconnect_at,
                         reconnect_after_s=args.reconnect_after)
+    if args.follow_roi and parse_source(args.source)[0] != "sim":
+        raise ConfigError("--follow-roi needs the host to crop the ROI (sim: sources); the OAK crops on "
+                          "the device with a fixed ImageManip configuration")
+    follower = RoiFollower(calib.roi, calib.frame_size) if args.follow_roi else None
     source, roi_applied = _open_source(args.source, calib, args.fast, faults, args.sim_fps, args.loop)
 
     sender = None
@@ -143,7 +148,10 @@ def main_run(args: argparse.Namespace) -> int:
                 dropped += frame.seq - last_seq - 1
             last_seq = frame.seq
             t1 = time.perf_counter()
-            res = extractor(frame.image, roi_applied=roi_applied, t=frame.timestamp_s, timings=parts)
+            res = extractor(frame.image, roi_applied=roi_applied, t=frame.timestamp_s, timings=parts,
+                            roi=None if follower is None else follower.roi)
+            if follower is not None:
+                follower.update(res.found, res.at_roi_edge, res.mask)
             light_limited += res.light_limited
             at_edge += res.at_roi_edge
             t2 = time.perf_counter()
@@ -198,7 +206,8 @@ def main_run(args: argparse.Namespace) -> int:
                 print(f"lipcap run: input {(n + dropped) / el:.1f} fps, {n / el:.1f} fps processed, "
                       f"lips in {found}/{n}" + (f" ({at_edge} at the ROI edge: recalibrate with a wider "
                                                 f"margin)" if at_edge else "") + f", dropped {dropped}, "
-                      f"outliers held {tracker.outliers}, poses clipped {tracker.clamped};{light} ms p50/p99: "
+                      f"outliers held {tracker.outliers}, poses clipped {tracker.clamped};{light}"
+                      + ("" if follower is None else f" ROI moved by {follower.offset};") + " ms p50/p99: "
                       f"{stages.line()}; capture→sent "
                       f"p50 {e2e.percentile(50):.1f} p99 {e2e.percentile(99):.1f} ms", file=sys.stderr)
     finally:

@@ -19,6 +19,10 @@ TRACKER_HELP = ("temporal filter settings, e.g. min_cutoff_hz=1.5,beta=0.5 (keys
                 "see host/temporal.py)")
 
 
+FOLLOW_HELP = ("move the ROI (same size) towards the lips while they touch its border, as when the rig "
+               "slips (see host/roi_follow.py)")
+
+
 def _add_extract(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "extract",
@@ -37,6 +41,7 @@ def _add_extract(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float,
                    help="frame rate of a folder of images (default: the recording's or video's own, else 30)")
     p.add_argument("--fixed-thresholds", action="store_true", help="do not adapt the thresholds to lighting")
+    p.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP)
     p.add_argument("--tracker", metavar="KEY=VALUE,…", help=TRACKER_HELP)
     p.set_defaults(func=_run("lipcap.host.extract_cli", "main_extract"))
 
@@ -189,6 +194,7 @@ def _add_footage(sub: argparse._SubParsersAction) -> None:
                         "and run the whole clip, writing overlays into DIR.")
     e.add_argument("--out", default="lipcap-footage", help="output folder (default ./lipcap-footage)")
     e.add_argument("--margin", type=int, default=16, help="ROI margin around the masks, px")
+    e.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP)
     e.add_argument("--cache", help="cache folder (default $LIPCAP_CACHE or ~/.cache/lipcap)")
     e.set_defaults(func=_run("lipcap.hil_sim.footage_cli", "main_evaluate"))
 
@@ -327,6 +333,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--report-every", type=float, default=2.0, help="seconds between statistics lines")
     p.add_argument("--fixed-thresholds", action="store_true",
                    help="do not adapt the colour thresholds to lighting changes (see lipcap/host/lighting.py)")
+    p.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP + " (sim: sources)")
     f = p.add_argument_group("faults injected by the simulated device (sim: sources)")
     f.add_argument("--drop-every", type=int, default=0, help="drop every k-th frame")
     f.add_argument("--light-sweep", type=float, default=0.0,
