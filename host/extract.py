@@ -97,6 +97,7 @@ def extract_contour(
     masker=None,
     timings: dict | None = None,
     roi: Roi | None = None,
+    adjust=None,
 ) -> Extraction:
     """Outer lip contour of one frame.
 
@@ -117,10 +118,14 @@ def extract_contour(
         ``masker(crop) -> bool mask``; default :func:`lip_mask` with the
         calibration's thresholds (an :class:`Extractor` passes its lookup table).
     timings : dict, optional
-        Filled with the seconds spent in ``"threshold"``, ``"regions"`` and ``"contour"``.
+        Filled with the seconds spent in ``"lighting"``, ``"threshold"``, ``"regions"``
+        and ``"contour"``.
     roi : Roi, optional
         Where to look instead of the calibration's ROI (same size: a followed ROI,
         see :mod:`lipcap.host.roi_follow`).
+    adjust : callable, optional
+        ``adjust(crop) -> crop`` applied to the ROI crop before thresholding (an
+        :class:`Extractor` passes its lighting correction).
 
     Returns
     -------
@@ -129,12 +134,16 @@ def extract_contour(
     roi = calib.roi if roi is None else _same_size(roi, calib.roi)
     t0 = time.perf_counter()
     crop = _checked_crop(image, roi) if roi_applied else crop_roi(image, roi)
+    if adjust is not None:
+        crop = adjust(crop)
+    ta = time.perf_counter()
     candidates = masker(crop) if masker is not None else lip_mask(crop, calib.thresholds)
     t1 = time.perf_counter()
     regions = keep_lip_regions(candidates, calib.min_area, calib.max_area)
     t2 = time.perf_counter()
     if timings is not None:
-        timings["threshold"], timings["regions"], timings["contour"] = t1 - t0, t2 - t1, 0.0
+        timings.update(lighting=ta - t0 if adjust is not None else 0.0, threshold=t1 - ta,
+                       regions=t2 - t1, contour=0.0)
     if not regions.found:
         return Extraction(False, None, regions.mask, roi)
     contour = outer_contour(crop, regions.mask, n_points, subpixel=subpixel, bbox=regions.bbox)
@@ -182,20 +191,12 @@ class Extractor:
     def __call__(self, image: np.ndarray, roi_applied: bool = False, t: float | None = None,
                  timings: dict | None = None, roi: Roi | None = None) -> Extraction:
         """Extract one frame; see :func:`extract_contour`. ``t``: its timestamp (seconds),
-        so the lighting estimate is smoothed over consecutive frames; ``timings`` also gets
-        ``"lighting"``; ``roi``: a followed ROI instead of the calibration's."""
-        if self.lighting is None:
-            if timings is not None:
-                timings["lighting"] = 0.0
-            return extract_contour(image, self.calib, self.n_points, self.subpixel,
-                                   roi_applied, masker=self._lut, timings=timings, roi=roi)
-        t0 = time.perf_counter()
-        where = self.calib.roi if roi is None else _same_size(roi, self.calib.roi)
-        crop = _checked_crop(image, where) if roi_applied else crop_roi(image, where)
-        lit = self.lighting(crop, t)
-        if timings is not None:
-            timings["lighting"] = time.perf_counter() - t0
-        res = extract_contour(lit, self.calib, self.n_points, self.subpixel, True, masker=self._lut,
-                              timings=timings, roi=where)
-        return replace(res, light_gains=tuple(float(g) for g in self.lighting.gains),
-                       light_limited=self.lighting.limited)
+        so the lighting estimate is smoothed over consecutive frames; ``roi``: a followed
+        ROI instead of the calibration's."""
+        lighting = self.lighting
+        res = extract_contour(image, self.calib, self.n_points, self.subpixel, roi_applied,
+                              masker=self._lut, timings=timings, roi=roi,
+                              adjust=None if lighting is None else (lambda crop: lighting(crop, t)))
+        if lighting is None:
+            return res
+        return replace(res, light_gains=tuple(float(g) for g in lighting.gains), light_limited=lighting.limited)
