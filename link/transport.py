@@ -45,7 +45,8 @@ class _Reconnecting:
         self._stop = threading.Event()
         self.connected = threading.Event()
         self.lost = threading.Event()  # set on every loss, for callers that wait on it
-        self.reconnects = 0
+        self.reconnects = 0  # connections after the first one
+        self._ever_connected = False
         self.port: serial.SerialBase | None = None
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
@@ -78,8 +79,9 @@ class _Reconnecting:
         while not self._stop.is_set():
             try:
                 self.port = open_port(self.url, self.baudrate)
-                if attempt:
+                if self._ever_connected:  # however many tries it took, even none failed
                     self.reconnects += 1
+                self._ever_connected = True
                 self.connected.set()
                 self.lost.clear()
                 self._event("connected", self.url)

@@ -25,6 +25,15 @@ def _drain(q, n, timeout):
     return got
 
 
+def _assert_all_but_replaced(seqs, first, count, replaced):
+    """Every pose of a stream arrived, in order, except those the sender replaced by a newer one
+    (latest wins: a test thread descheduled on a loaded machine sends two at once). The last
+    pose always arrives."""
+    assert seqs == sorted(set(seqs)) and set(seqs) <= set(range(first, first + count))
+    assert seqs[-1] == first + count - 1
+    assert len(seqs) + replaced >= count and replaced <= 3, (seqs, replaced)
+
+
 def _stream(tx, first, count, rate):
     """Send at a camera-like rate (the workload's pacing, not test synchronisation)."""
     tick = threading.Event()
@@ -67,15 +76,23 @@ def test_60_hz_at_115200_baud_for_three_seconds_without_loss():
 def test_unplug_and_replug_resume_on_the_same_path():
     q = queue.Queue()
     events = []
+    tx_retried = threading.Event()
+
+    def tx_event(kind, detail):
+        events.append(("tx", kind))
+        if kind == "retry":
+            tx_retried.set()
+
     with VirtualSerialPair(115200) as pair:
         rx = Receiver(pair.b_path, lambda m, t: q.put(m), on_event=lambda k, d: events.append(("rx", k)),
                       backoff=(0.02, 0.2)).start()
-        tx = Sender(pair.a_path, on_event=lambda k, d: events.append(("tx", k)), backoff=(0.02, 0.2),
+        tx = Sender(pair.a_path, on_event=tx_event, backoff=(0.02, 0.2),
                     hello=lambda: hello(0, 0, b"dogdog01", 2, 3, 60.0)).start()
         assert tx.connected.wait(5) and rx.connected.wait(5)
+        r0 = tx.replaced
         _stream(tx, 1, 30, 60.0)
         before = _drain(q, 33, 3.0)
-        assert [m.seq for m in before if m.type == COEFFS] == list(range(1, 31))
+        _assert_all_but_replaced([m.seq for m in before if m.type == COEFFS], 1, 30, tx.replaced - r0)
         pair.unplug()
         assert rx.lost.wait(5)
         tx.send(coeffs(100, 0, [0.0]))  # the sender finds out on its next write
@@ -85,8 +102,11 @@ def test_unplug_and_replug_resume_on_the_same_path():
         for i in range(200):
             tx.send(coeffs(101 + i, 0, [0.0]))
         assert time.monotonic() - t0 < 0.5
+        # The cable stays out until the sender has tried to reopen it (and failed) at least once.
+        assert tx_retried.wait(5)
         pair.replug()
         assert tx.connected.wait(5) and rx.connected.wait(5)
+        r1 = tx.replaced
         _stream(tx, 400, 30, 60.0)
         after = _drain(q, 40, 3.0)  # everything that comes (the drain ends on its timeout)
         # HELLO comes again within its period even if the display opened its end late.
@@ -96,8 +116,8 @@ def test_unplug_and_replug_resume_on_the_same_path():
             after += _drain(q, 1, 0.5)
         tx.stop()
         rx.stop()
-    seqs = [m.seq for m in after if m.type == COEFFS and m.seq < 500]
-    assert seqs[-30:] == list(range(400, 430))
+    seqs = [m.seq for m in after if m.type == COEFFS and 400 <= m.seq < 500]
+    _assert_all_but_replaced(seqs, 400, 30, tx.replaced - r1)
     assert any(m.type == HELLO for m in after)  # HELLO again after the reconnect
     assert tx.reconnects >= 1 and rx.reconnects >= 1
     assert ("tx", "lost") in events and ("rx", "lost") in events and ("tx", "retry") in events
