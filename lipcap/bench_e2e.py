@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from lipcap.errors import ConfigError
 from lipcap.hil_sim.recording import bundled_recording, open_recording
 from lipcap.live import CALIB, LIP_MODEL, MAPPING, run_chain
 
@@ -83,7 +84,7 @@ def main_bench_e2e(args: argparse.Namespace) -> int:
             calibrate_from_recording(rec, models)
         for name in (CALIB, LIP_MODEL, MAPPING):
             if not (models / name).is_file():
-                raise SystemExit(f"lipcap bench e2e: {models / name} is missing (lipcap demo writes all three)")
+                raise ConfigError(f"{models / name} is missing (lipcap demo writes all three)")
         print(f"lipcap bench e2e — {rec.path.name} looped at {args.rate:g} Hz for {args.seconds:g} s, "
               f"{args.baud} baud pty, display {args.size} headless drawing on arrival; "
               f"first {args.warmup:g} s left out", file=sys.stderr)

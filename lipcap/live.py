@@ -111,6 +111,8 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
     ChainError
         If a process exits with an error or does not finish in ``timeout_s``.
     """
+    if until not in ("run", "display"):
+        raise ValueError(f"until must be 'run' or 'display', got {until!r}")
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     run_err, display_err = workdir / "run.stderr", workdir / "display.stderr"
@@ -131,8 +133,6 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
         try:
             if during is not None:
                 during(pair)
-            if until not in ("run", "display"):
-                raise ValueError(f"until must be 'run' or 'display', got {until!r}")
             first, second = (run, display) if until == "run" else (display, run)
             deadline = time.monotonic() + timeout_s
             while True:
