@@ -28,7 +28,6 @@ refits of similar data give comparable coefficients.
 """
 from __future__ import annotations
 
-import hashlib
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -36,12 +35,14 @@ from typing import Any
 import numpy as np
 
 from lipcap import __version__
+from lipcap.canonical import digest, quantise
 from lipcap.errors import FileFormatError, InputArrayError
 from lipcap.versioned_json import read_versioned_npz, write_versioned_npz
 
 NORMALISATIONS = ("corners", "roi-centre")
 FORMAT = "lipcap.lip-shape-model"
 VERSION = 1
+IDENTITY_KIND = "lipcap.lip-shape-model/2"  # /2: canonical form (identity 1 hashed float bits)
 
 
 def normalise(contours: np.ndarray, normalisation: str, origin: np.ndarray) -> np.ndarray:
@@ -139,11 +140,17 @@ class LipShapeModel:
         return f.reshape(-1, 2) + self.origin
 
     def identity(self) -> str:
-        """A short hash of the model's arrays (what a mapping file refers to)."""
-        h = hashlib.sha256()
-        for arr in (self.mean, self.components, self.std, self.origin):
-            h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
-        return h.hexdigest()[:16]
+        """A short hash of the model (what a mapping file refers to), the same on every machine.
+
+        Canonical form: mean, origin and deviations rounded to 2^-20 (~1e-6) px, the unit
+        components to 2^-30 (~1e-9), and the normalisation. A refit of the same frames with
+        another numpy, BLAS or LAPACK driver changes only bits far below those grids (see
+        :mod:`lipcap.canonical`).
+        """
+        px, unit = 2.0**-20, 2.0**-30  # binary grids: see lipcap.canonical
+        return digest(IDENTITY_KIND, {"mean": quantise(self.mean, px), "origin": quantise(self.origin, px),
+                                      "std": quantise(self.std, px), "components": quantise(self.components, unit),
+                                      "normalisation": self.normalisation})
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the model as ``.npz``: arrays plus a JSON header with format and version."""

@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,6 +67,74 @@ class ChainOutput:
     samples: dict = field(default_factory=dict)
 
 
+class ChainControl:
+    """What a scenario (``run_chain(during=…)``) acts through: the cable, both processes, and
+    waits on what has happened, read from the display's frame log as it is written.
+
+    Scenarios wait for events (N poses drawn, a state shown), never for wall-clock times, so a
+    slow or loaded machine runs the same scenario, only slower.
+    """
+
+    def __init__(self, pair: VirtualSerialPair, run: subprocess.Popen, display: subprocess.Popen,
+                 display_log: Optional[Path], run_err: Path, display_err: Path) -> None:
+        self.pair, self.run, self.display = pair, run, display
+        self._log_path, self._errs = display_log, (run_err, display_err)
+        self._log: list[dict] = []
+        self._offset = 0
+        self._partial = b""
+
+    def display_log(self) -> list[dict]:
+        """The display's frame log so far (complete lines only; the display flushes each)."""
+        if self._log_path is None:
+            raise ChainError("the display keeps a frame log only when it renders headless")
+        try:
+            with self._log_path.open("rb") as fh:
+                fh.seek(self._offset)
+                data = fh.read()
+        except FileNotFoundError:
+            return self._log
+        self._offset += len(data)
+        *lines, self._partial = (self._partial + data).split(b"\n")
+        self._log.extend(json.loads(line) for line in lines if line.strip())
+        return self._log
+
+    def wait_display(self, what: str, predicate: Callable[[list], bool], timeout_s: float = 60.0) -> list:
+        """Wait until ``predicate(display log so far)`` holds; returns the log.
+
+        Raises
+        ------
+        ChainError
+            Naming ``what`` if it has not happened in ``timeout_s``, or if either process exits
+            first.
+        """
+        deadline = time.monotonic() + timeout_s
+        tick = threading.Event()
+        while True:
+            log = self.display_log()
+            if predicate(log):
+                return log
+            for name, proc, err in (("run", self.run, self._errs[0]), ("display", self.display, self._errs[1])):
+                if proc.poll() is not None:
+                    raise ChainError(f"waiting for {what}: lipcap {name} exited with {proc.returncode}:\n"
+                                     f"{_tail(err)}")
+            if time.monotonic() > deadline:
+                seen = [e["state"] for e in log[-5:]]
+                raise ChainError(f"{what} did not happen in {timeout_s:g} s (display drew {len(log)} frames, "
+                                 f"last states {seen}):\n{_tail(self._errs[0])}")
+            tick.wait(0.02)  # the log grows by a frame every few ms; poll it, bounded by the deadline
+
+    def stop(self, which: str = "run") -> None:
+        """SIGTERM to ``"run"`` or ``"display"`` (a display window closed): both stop cleanly on it."""
+        proc = self.run if which == "run" else self.display
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+
+
+def count_state(log: Sequence[dict], state: str, since: int = 0) -> int:
+    """How many display frames from index ``since`` on showed ``state`` (e.g. ``"tracking"``)."""
+    return sum(1 for e in log[since:] if e["state"] == state)
+
+
 def _tail(path: Path, n: int = 2000) -> str:
     text = path.read_text(errors="replace") if path.exists() else ""
     return text[-n:]
@@ -84,7 +153,7 @@ def _cli() -> list[str]:
 def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_args: Sequence[str] = (),
               display_args: Sequence[str] = (), display_seconds: Optional[float] = None,
               headless: bool = True, baud: int = 115200,
-              during: Optional[Callable[[VirtualSerialPair], None]] = None,
+              during: Optional[Callable[[ChainControl], None]] = None,
               sample_every_s: Optional[float] = None, timeout_s: float = 900.0,
               grace_s: float = 1.0, on_sample: Optional[Callable[[], None]] = None,
               until: str = "run") -> ChainOutput:
@@ -99,7 +168,8 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
     display_seconds : the display's ``--seconds``; None: it is stopped (SIGTERM) ``grace_s``
         after the run has ended, so it shows the run's "shutting down"
     headless : render offscreen (else a window opens: needs a screen)
-    during : called with the pair once both processes started (unplug/replug the cable)
+    during : a scenario, called with a :class:`ChainControl` once both processes started: it
+        waits on events (poses drawn, states shown), unplugs/replugs the cable, stops a process
     sample_every_s : sample both processes' CPU and RSS this often
     on_sample : called after each sample (a progress bar)
     until : ``"run"``: the chain ends when the run does (the display follows ``grace_s`` later);
@@ -132,7 +202,8 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
         run = subprocess.Popen(run_cmd, stdin=subprocess.DEVNULL, stdout=run_fh, stderr=run_fh)
         try:
             if during is not None:
-                during(pair)
+                during(ChainControl(pair, run, display, workdir / "display.jsonl" if headless else None,
+                                    run_err, display_err))
             first, second = (run, display) if until == "run" else (display, run)
             deadline = time.monotonic() + timeout_s
             while True:

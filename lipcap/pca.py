@@ -66,7 +66,10 @@ def pca_fit(samples: np.ndarray, rel_tol: float = 1e-10) -> PCAFit:
         raise InputArrayError("all samples are identical: there is no variation to model")
     keep = s > rel_tol * s[0]
     s, vt = s[keep], vt[keep]
-    idx = np.argmax(np.abs(vt), axis=1)
+    # Sign: the largest-magnitude entry positive. Magnitudes are compared after rounding to 1e-9
+    # so that ties (a symmetric character's mirrored vertices) go to the first index on every
+    # machine, not to whichever entry the last bits of this LAPACK made larger.
+    idx = np.argmax(np.round(np.abs(vt), 9), axis=1)
     signs = np.sign(vt[np.arange(vt.shape[0]), idx])
     vt = vt * signs[:, None]
     var = s**2

@@ -14,7 +14,6 @@ Any shape is ``f_cg = mean + components.T @ (std * α_cg)``.
 """
 from __future__ import annotations
 
-import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +21,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from lipcap.canonical import digest, quantise
 from lipcap.errors import FileFormatError, InputArrayError
 from lipcap.pca import pca_fit
 from lipcap.versioned_json import read_versioned_npz, write_versioned_npz
@@ -29,6 +29,10 @@ from lipcap.versioned_json import read_versioned_npz, write_versioned_npz
 FORMAT = "lipcap.character"
 VERSION = 1
 KEY_NAMES = ("open", "closed", "clenched", "e")
+IDENTITY_KIND = "lipcap.character/2"  # /2: canonical keys (identity 1 hashed float bits)
+# ~1e-6 character units. A power of two: decimal constants of a design (-0.3084375) land exactly
+# half-way on a decimal grid, where one ulp decides the rounding; on a binary grid they do not.
+KEY_QUANTUM = 2.0**-20
 
 
 @dataclass(frozen=True)
@@ -95,11 +99,17 @@ class Character:
         return (self.mean + (a * self.std) @ self.components).reshape(-1, 2)
 
     def identity(self) -> str:
-        """A short hash of the character's geometry (what HELLO and mapping files name)."""
-        h = hashlib.sha256()
-        for arr in (self.triangles, self.keys, self.mean, self.components, self.std):
-            h.update(np.ascontiguousarray(arr).tobytes())
-        return h.hexdigest()[:16]
+        """A short hash of the character's source geometry (what HELLO and mapping files name).
+
+        It hashes what the character is made of, in a canonical form: the triangles, the key
+        names, the neutral key, and the key shapes rounded to 2^-20 (~1e-6) character units (far
+        below a pixel at any display size). The PCA is left out: it is
+        recomputed from the keys, and its last bits differ between numpy/LAPACK builds and CPUs,
+        which must not make one character two (see :mod:`lipcap.canonical`).
+        """
+        return digest(IDENTITY_KIND, {"triangles": np.asarray(self.triangles, np.int64),
+                                      "keys": quantise(self.keys, KEY_QUANTUM),
+                                      "key_names": list(self.key_names), "neutral": self.neutral})
 
     def save(self, path: str | os.PathLike) -> None:
         header = {"format": FORMAT, "version": VERSION, "name": self.name,

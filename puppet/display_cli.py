@@ -91,7 +91,7 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
     scene = PuppetScene(ctx, character)
     target = Offscreen(ctx, size)
     sink = FrameSink(args.out, args.fps, size) if args.out else None
-    log = open(args.log, "w") if args.log else None
+    log = open(args.log, "w", buffering=1) if args.log else None  # line-buffered: read while it runs
     start = time.monotonic()
     frame = 0
     latency = DurationHistogram()  # constant memory: a display runs for hours

@@ -15,11 +15,46 @@ def dog():
 
 
 def test_bundled_file_is_what_the_code_generates(dog):
+    """The bundled file and a rebuild on this machine agree, and so do their identities (HELLO's
+    character id): the rebuild's last bits differ between numpy/BLAS builds and CPUs."""
     built = build_dog()
     np.testing.assert_array_equal(dog.triangles, built.triangles)
-    np.testing.assert_allclose(dog.keys, built.keys)
-    np.testing.assert_allclose(dog.coefficients, built.coefficients, atol=1e-12)
+    # Key shapes are built from sin/cos and sums: a few ulps (1e-16 units) between machines.
+    np.testing.assert_allclose(dog.keys, built.keys, rtol=0, atol=1e-12)
+    # The PCA of four shapes is well conditioned (singular values far apart): 1e-12 is ~1e4 ulps.
+    np.testing.assert_allclose(dog.coefficients, built.coefficients, rtol=0, atol=1e-12)
     assert dog.identity() == built.identity()
+
+
+def _gesvd(a, full_matrices=True):
+    """numpy.linalg.svd's signature over LAPACK's other SVD driver (gesvd, not gesdd)."""
+    import scipy.linalg
+
+    return scipy.linalg.svd(a, full_matrices=full_matrices, lapack_driver="gesvd")
+
+
+def test_identity_does_not_depend_on_float_bits(dog, monkeypatch):
+    """One ulp on every key coordinate, or the PCA from another LAPACK driver, is the same
+    character; a moved vertex, another triangle or another neutral key is not."""
+    def rebuilt(keys=dog.keys, triangles=dog.triangles, neutral=dog.neutral):
+        return Character.from_keys(dog.name, triangles, dog.colours, dog.key_names, keys, neutral)
+
+    assert rebuilt().identity() == dog.identity()
+    assert rebuilt(np.nextafter(dog.keys, np.inf)).identity() == dog.identity()
+    assert rebuilt(np.nextafter(dog.keys, -np.inf)).identity() == dog.identity()
+    import lipcap.pca
+
+    monkeypatch.setattr(lipcap.pca.np.linalg, "svd", _gesvd)
+    other = rebuilt()
+    monkeypatch.undo()
+    assert other.identity() == dog.identity()
+    # The sign convention holds across drivers too (ties between mirrored vertices included).
+    np.testing.assert_allclose(other.components, dog.components, rtol=0, atol=1e-10)
+    moved = dog.keys.copy()
+    moved[0, 0, 0] += 1e-4
+    assert rebuilt(moved).identity() != dog.identity()
+    assert rebuilt(triangles=dog.triangles[::-1]).identity() != dog.identity()
+    assert rebuilt(neutral="open").identity() != dog.identity()
 
 
 def test_four_key_shapes_and_their_pca(dog):

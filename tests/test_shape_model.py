@@ -112,3 +112,30 @@ def test_bad_input(latent):
         model.project(contours[0][:50])
     with pytest.raises(InputArrayError, match="NaN"):
         model.project(bad[3])
+
+
+def _gesvd(a, full_matrices=True):
+    """numpy.linalg.svd's signature over LAPACK's other SVD driver (gesvd, not gesdd)."""
+    import scipy.linalg
+
+    return scipy.linalg.svd(a, full_matrices=full_matrices, lapack_driver="gesvd")
+
+
+def test_identity_is_the_same_for_a_refit_on_another_machine(latent, monkeypatch):
+    """What another numpy, BLAS, LAPACK driver or CPU changes (the last bits of the contours and
+    of the SVD) leaves the identity a mapping file names unchanged; a real change does not."""
+    contours, _, calib = latent
+    model = fit_shape_model(contours, calib, n_components=3)
+    ulp = np.nextafter(contours, np.inf)  # every coordinate one ulp up
+    assert fit_shape_model(ulp, calib, n_components=3).identity() == model.identity()
+    import lipcap.pca
+
+    monkeypatch.setattr(lipcap.pca.np.linalg, "svd", _gesvd)
+    other = fit_shape_model(contours, calib, n_components=3)
+    monkeypatch.undo()
+    np.testing.assert_allclose(other.components, model.components, atol=1e-10)  # same signs too
+    assert other.identity() == model.identity()
+    assert fit_shape_model(contours, calib, n_components=2).identity() != model.identity()
+    assert fit_shape_model(contours + [0.0, 1e-3], calib, n_components=3,
+                           normalisation="roi-centre").identity() != fit_shape_model(
+        contours, calib, n_components=3, normalisation="roi-centre").identity()
