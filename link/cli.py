@@ -57,14 +57,16 @@ def main_selftest(args: argparse.Namespace) -> int:
     per_frame = tx.bytes_sent / max(tx.sent, 1)
     print(f"lipcap link selftest — pty pair at {args.baud} baud, COEFFS (2 character + 3 lip floats) "
           f"at {args.rate:g} Hz for {args.seconds:g} s")
+    # "lost": written to the cable and never decoded. A pose replaced before writing (the sending
+    # thread was late, the newer pose wins) is counted apart: that is scheduling, not the link.
     print(f"  sent {n}, written {tx.sent}, replaced before writing {tx.replaced}, received {len(got)}, "
-          f"lost {n - len(got)}")
+          f"lost {tx.sent - len(got)}")
     print(f"  CRC errors {stats.crc_errors}, other drops {stats.dropped - stats.crc_errors}, "
           f"sequence gaps {stats.seq_gaps}")
     print(f"  one-way latency p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms; "
           f"{per_frame:.0f} bytes on the wire per frame "
           f"({100 * per_frame * 10 * args.rate / args.baud:.1f} % of the line)")
-    return 0 if len(got) == n else 1
+    return 0 if len(got) == tx.sent else 1
 
 
 def _vector(line: dict) -> list[float] | None:

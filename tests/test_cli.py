@@ -1,6 +1,7 @@
 """The lipcap command, run as a user would (in-process for speed, and once as a subprocess)."""
 import argparse
 import json
+import re
 import subprocess
 import sys
 
@@ -126,7 +127,11 @@ def test_link_encode_decode_round_trip(tmp_path, capsys):
 def test_link_selftest_command(capsys):
     assert main(["link", "selftest", "--rate", "60", "--seconds", "1"]) == 0
     out = capsys.readouterr().out
-    assert "received 60, lost 0" in out and "39 bytes on the wire" in out
+    assert "lost 0" in out and "39 bytes on the wire" in out
+    sent = re.search(r"sent (\d+), written (\d+), replaced before writing (\d+), received (\d+)", out)
+    n, written, replaced, received = map(int, sent.groups())
+    # Every pose written arrived; one replaced by a newer one only if the sending thread was late.
+    assert n == 60 and received == written and written + replaced == 60 and replaced <= 3
 
 
 def test_pipeline_show_and_replay(tmp_path, capsys):

@@ -3,6 +3,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import cv2
@@ -68,8 +69,18 @@ def test_rendered_frame_matches_the_stored_reference(dog, render):
         cv2.imwrite(str(REFERENCE), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         pytest.fail(f"wrote a new reference {REFERENCE}; check it and rerun")
     ref = cv2.cvtColor(cv2.imread(str(REFERENCE)), cv2.COLOR_BGR2RGB)
-    diff = np.abs(img.astype(int) - ref.astype(int))
-    assert diff.mean() < 1.5 and np.percentile(diff, 99.5) < 40
+    diff = np.abs(img.astype(int) - ref.astype(int)).max(axis=2)
+    # What another Mesa, GPU or multisample pattern may change: pixels that a triangle edge
+    # crosses (coverage, rasterisation rules). Away from edges, where the reference is one flat
+    # colour over a 5×5 neighbourhood, every pixel is that part's colour up to 8-bit rounding.
+    kernel = np.ones((5, 5), np.uint8)
+    spread = (cv2.dilate(ref, kernel).astype(int) - cv2.erode(ref, kernel).astype(int)).max(axis=2)
+    flat = spread <= 2
+    assert flat.mean() > 0.7  # three quarters of the frame are checked this strictly
+    assert diff[flat].max() <= 3, np.argwhere(flat & (diff > 3))[:5]
+    # At edges, shifts of the outline by a pixel are allowed; a displaced or missing part is not:
+    # pixels far from the reference's colour stay within the edge band, and few.
+    assert (diff > 3).mean() <= (~flat).mean() and (diff > 40).mean() < 0.02
 
 
 def test_gpu_blend_equals_the_character_model(dog, gl, render):
@@ -180,34 +191,62 @@ def test_windowed_display_under_xvfb(tmp_path):
 
 
 def test_headless_display_over_a_virtual_serial_pair(tmp_path, dog, gl):
-    """A display process reads a pty, checks HELLO, animates, and reports no signal after the stream stops."""
+    """A display process reads a pty, checks HELLO, animates, and reports no signal after the stream
+    stops. Each step waits for what the display has drawn (its frame log), not for the clock."""
+    import json
+    import signal
     import threading
 
     from lipcap.link.transport import Sender
     from lipcap.link.virtual_pair import VirtualSerialPair
 
     opened = dog.key_coefficients("open")[:2]
+    log_path = tmp_path / "display.jsonl"
+
+    def drawn():
+        text = log_path.read_text() if log_path.exists() else ""
+        return [json.loads(s) for s in text.splitlines()[:-1]]  # the last line may be partial
+
+    def wait_for(what, predicate, timeout_s=60.0):
+        tick, deadline = threading.Event(), time.monotonic() + timeout_s
+        while not predicate(drawn()):
+            assert proc.poll() is None, f"the display exited while waiting for {what}"
+            assert time.monotonic() < deadline, f"no {what} in {timeout_s} s"
+            tick.wait(0.02)
+        return drawn()
+
     with VirtualSerialPair(115200) as pair:
         proc = subprocess.Popen([sys.executable, "-m", "lipcap.cli", "display", "--headless", "--link",
-                                 pair.b_path, "--seconds", "4", "--fps", "10", "--size", "160x120",
-                                 "--hold", "0.3", "--ease", "0.1",
+                                 pair.b_path, "--fps", "10", "--size", "160x120",
+                                 "--hold", "0.3", "--ease", "0.1", "--log", str(log_path),
                                  "--out", str(tmp_path / "frames")],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         ident = bytes.fromhex(dog.identity())[:8]
         tx = Sender(pair.a_path, hello=lambda: hello(0, 0, ident, 2, 3, 20.0)).start()
         assert tx.connected.wait(5)
-        tick = threading.Event()
-        for i in range(40):  # 2 s at 20 Hz, then silence
-            tx.send(coeffs(i + 1, 0, opened, (), FLAG_FOUND))
+        # Stream at 20 Hz (the workload's pacing) until 10 frames show the pose, then go silent.
+        tick, seq = threading.Event(), 0
+        while sum(e["state"] == "tracking" for e in drawn()) < 10:
+            assert proc.poll() is None and seq < 20 * 60, "the display never showed the stream"
+            seq += 1
+            tx.send(coeffs(seq, 0, opened, (), FLAG_FOUND))
             tick.wait(0.05)
         tx.stop()
+        silent = len(drawn())
+        log = wait_for("5 frames of 'no signal' after the stream",
+                       lambda log: sum(e["state"] == "no signal" for e in log[silent:]) >= 5)
+        proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
+    log = [json.loads(s) for s in log_path.read_text().splitlines()]
     frames = sorted((tmp_path / "frames").glob("*.png"))
-    assert 30 <= len(frames) <= 41
+    assert len(frames) == len(log)  # every drawn frame written
+    # --fps 10 is a pace the display never exceeds, however slow this machine is.
+    assert all(e["t"] >= e["frame"] / 10 - 0.01 for e in log)
     openings = [frame_opening_px(f) for f in frames]
-    assert max(openings[5:20]) > 10  # animated while the stream ran
-    assert openings[-1] < 0.3 * max(openings)  # eased to neutral after it stopped
+    tracked = [o for e, o in zip(log, openings) if e["state"] == "tracking"]
+    assert min(tracked) > 10  # animated while the stream ran: the mouth open
+    assert openings[-1] < 0.3 * max(tracked)  # eased to neutral after it stopped
     assert "no signal" in err and "ERROR" not in err
 
 
