@@ -7,11 +7,13 @@ timestamp and returns what to send:
   low-pass whose cut-off rises with the speed of change, so a still mouth does
   not jitter and a fast opening does not lag. ``min_cutoff_hz`` sets the
   smoothing at rest, ``beta`` how quickly it opens up with speed;
-- **outlier rejection**: a frame whose contour the shape model cannot explain
-  (reconstruction error above ``max_residual_px``) or whose coefficients jump
-  more than ``max_jump_sd`` standard deviations from the filtered pose is held
-  (not sent as a new pose) unless the jump persists for ``accept_after``
-  frames, which makes it a real fast movement;
+- **outlier rejection by evidence**: a frame whose contour the shape model cannot
+  explain (reconstruction error above ``max_residual_px``) is held (not sent as a
+  new pose). A jump of more than ``max_jump_sd`` standard deviations from the
+  filtered pose is held only when its evidence is also weak (reconstruction error
+  at or above ``jump_residual_px``), unless it persists for ``accept_after``
+  frames: a fast opening the model explains well is followed at once, as speech
+  needs; a jump to a shape the model barely explains waits for confirmation;
 - **lost lips**: the last pose is held for ``hold_s``, then the state becomes
   ``"lost"`` (the display eases to its neutral pose);
 - **plausible range**: the filtered pose is clipped to ``±max_abs_sd``
@@ -31,20 +33,31 @@ from lipcap.typedconfig import from_dict
 
 @dataclass(frozen=True)
 class TrackerConfig:
-    min_cutoff_hz: float = 2.0
-    beta: float = 0.3
-    d_cutoff_hz: float = 1.0
+    """Tracker parameters (``--tracker key=value,…``); ``lipcap bench tracker`` measures them."""
+
+    # Speech: at rest a 1 Hz low-pass halves per-frame noise; the cut-off opens with speed
+    # (beta, SD/s → Hz), judged from a derivative smoothed at 8 Hz, so a fast opening passes
+    # within its own frame at 15 fps (2 Hz / 0.3 / 1 Hz before lagged it by 1-3 frames).
+    min_cutoff_hz: float = 1.0
+    beta: float = 1.5
+    d_cutoff_hz: float = 8.0
     max_jump_sd: float = 3.0
     accept_after: int = 3
     max_residual_px: float = 4.0
+    jump_residual_px: float = 1.0
     hold_s: float = 0.5
     max_abs_sd: float = 4.0
 
     def __post_init__(self) -> None:
+        values = [v for v in vars(self).values() if isinstance(v, float)]
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError("tracker parameters must be finite numbers")
         if self.min_cutoff_hz <= 0 or self.d_cutoff_hz <= 0 or self.beta < 0:
             raise ValueError("cut-off frequencies must be positive and beta >= 0")
         if self.max_jump_sd <= 0 or self.accept_after < 1 or self.max_residual_px <= 0 or self.hold_s < 0:
             raise ValueError("max_jump_sd, accept_after, max_residual_px must be positive, hold_s >= 0")
+        if self.jump_residual_px < 0:
+            raise ValueError("jump_residual_px must be >= 0 (0: every large jump waits for confirmation)")
         if self.max_abs_sd <= 0:
             raise ValueError("max_abs_sd must be positive")
 
@@ -137,7 +150,7 @@ class CoefficientTracker:
         outlier = residual_px > c.max_residual_px
         if self.pose is not None and not outlier:
             jump = float(np.max(np.abs(alpha - self.pose)))
-            if jump > c.max_jump_sd:
+            if jump > c.max_jump_sd and residual_px >= c.jump_residual_px:
                 self._jumps += 1
                 outlier = self._jumps < c.accept_after
                 if not outlier:  # the jump persisted: a real fast movement, follow it at once

@@ -15,7 +15,7 @@ from .errors import LipcapError
 
 # Every field of lipcap.host.temporal.TrackerConfig (tests/test_cli.py checks the list is whole).
 TRACKER_HELP = ("temporal filter settings, e.g. min_cutoff_hz=1.5,beta=0.5 (keys: min_cutoff_hz, beta, "
-                "d_cutoff_hz, max_jump_sd, accept_after, max_residual_px, hold_s, max_abs_sd; "
+                "d_cutoff_hz, max_jump_sd, accept_after, max_residual_px, jump_residual_px, hold_s, max_abs_sd; "
                 "see host/temporal.py)")
 
 
@@ -145,6 +145,18 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--lips", nargs="+", choices=["natural", "blue"], default=["natural", "blue"])
     a.add_argument("--json", help="also write the figures as JSON here")
     a.set_defaults(func=_run("lipcap.host.bench", "main_bench_accuracy"))
+    tr = bsub.add_parser(
+        "tracker", help="the temporal filter on speech: lag on fast openings, jitter at rest, R²",
+        description="Run the tracker's current defaults beside the previous ones on (1) a rendered "
+        "15 fps speaking sequence (R² of the true jaw opening from the coefficients, per frame and "
+        "tracked), (2) a step of --step SD with noise (frames to 50 %% and 90 %%), (3) a still mouth "
+        "with the same noise (output SD / input SD), at each --fps.")
+    tr.add_argument("--frames", type=int, default=150, help="frames of the speaking sequence (default 150)")
+    tr.add_argument("--fps", type=float, nargs="+", default=[15.0, 30.0, 60.0], help="camera rates (default 15 30 60)")
+    tr.add_argument("--step", type=float, default=3.0, help="step size, SD (default 3: closed to wide open)")
+    tr.add_argument("--noise", type=float, default=0.05, help="per-frame noise, SD (default 0.05)")
+    tr.add_argument("--json", help="also write the figures as JSON here")
+    tr.set_defaults(func=_run("lipcap.host.bench_tracker", "main_bench_tracker"))
     k = bsub.add_parser("link", help="serial codec throughput and message rates per baud rate",
                         description="Encode and decode COEFFS messages; print throughput, bytes per "
                         "frame and the highest message rate that fits 115200 and 921600 baud.")

@@ -24,17 +24,22 @@ def test_tracker_holds_outliers_and_lost_lips():
         p = tr.update(np.array([0.5, -0.2]), t)
         t += 1 / 30
     assert p.state == "tracking"
-    spike = tr.update(np.array([6.0, -0.2]), t)  # one wild frame
+    # One wild frame whose contour the model explains only so-so (1.5 px ≥ jump_residual_px).
+    spike = tr.update(np.array([6.0, -0.2]), t, residual_px=1.5)
     assert spike.state == "held" and spike.outlier and spike.alpha[0] < 1.0
     t += 1 / 30
     back = tr.update(np.array([0.5, -0.2]), t)
     assert back.state == "tracking"
-    # A jump that persists is a real movement: accepted after accept_after frames.
+    # A weakly explained jump that persists is a real movement: accepted after accept_after frames.
     states = []
     for _ in range(4):
         t += 1 / 30
-        states.append(tr.update(np.array([4.5, -0.2]), t).state)
+        states.append(tr.update(np.array([4.5, -0.2]), t, residual_px=1.5).state)
     assert states[:2] == ["held", "held"] and states[-1] == "tracking"
+    # The same jump explained well by the model (a fast opening) is followed at once.
+    t += 1 / 30
+    fast = tr.update(np.array([0.5, -0.2]), t, residual_px=0.3)
+    assert fast.state == "tracking" and not fast.outlier and fast.alpha[0] < 2.5
     # Model cannot explain the contour: held.
     t += 1 / 30
     assert tr.update(np.array([4.5, -0.2]), t, residual_px=10.0).state == "held"
@@ -49,6 +54,10 @@ def test_tracker_holds_outliers_and_lost_lips():
 def test_bad_config():
     with pytest.raises(ValueError):
         TrackerConfig(min_cutoff_hz=0)
+    with pytest.raises(ValueError, match="finite"):
+        TrackerConfig(beta=float("nan"))
+    with pytest.raises(ValueError, match="jump_residual_px"):
+        TrackerConfig(jump_residual_px=-1.0)
 
 
 def test_tracker_options_from_the_command_line():
@@ -77,3 +86,26 @@ def test_pose_is_clipped_to_the_plausible_range():
     assert pose.state == "tracking"
     np.testing.assert_allclose(pose.alpha, [4.0, -1.0], atol=1e-6)  # … but only up to 4 SD
     assert tr.clamped >= 1
+
+
+def test_speech_is_not_lagged_and_a_still_mouth_does_not_jitter():
+    """lipcap bench tracker's measures: the defaults follow a fast opening (3 SD) within its own
+    frame at 15, 30 and 60 fps, and still halve per-frame noise on a still mouth; the former
+    defaults (jump-size holds, a 1 Hz derivative) lagged by one to three frames."""
+    from lipcap.host.bench_tracker import BEFORE, step_lag, still_jitter
+
+    for fps in (15.0, 30.0, 60.0):
+        lag50, lag90 = step_lag(TrackerConfig(), fps)
+        assert lag50 == 0 and lag90 <= 1, (fps, lag50, lag90)
+        assert still_jitter(TrackerConfig(), fps) < 0.65
+    assert step_lag(BEFORE, 15.0)[1] >= 1  # the measure does see a lag where there is one
+
+
+def test_tracked_speech_explains_the_jaw_as_well_as_single_frames():
+    """A rendered 15 fps speaking sequence through extraction and a lip model: tracked R² of the
+    true opening within 0.01 of per-frame R² (the former defaults lost 0.045)."""
+    from lipcap.host.bench_tracker import speech_r2, speech_sequence
+
+    alphas, residuals, opening = speech_sequence(90)
+    per_frame, tracked = speech_r2(TrackerConfig(), alphas, residuals, opening)
+    assert per_frame > 0.99 and tracked >= per_frame - 0.01, (per_frame, tracked)
