@@ -8,9 +8,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from lipcap.errors import ConfigError
 from lipcap.host.calib import LipCalibration
 from lipcap.host.extract import Extractor
 from lipcap.host.frame_source import count_frames, iter_frames
+from lipcap.outputs import atomic_file
 
 from .shape import fit_shape_model
 from .shape_report import shape_report
@@ -43,8 +45,11 @@ def main_shape(args: argparse.Namespace) -> int:
     for i in range(model.n_components):
         print(f"{i + 1:>9} {100 * model.explained_variance_ratio[i]:>9.2f}% {100 * cum[i]:>10.2f}% "
               f"{model.std[i]:>8.2f}")
-    model.save(args.out)
     report = Path(args.report) if args.report else Path(args.out).with_suffix(".png")
-    shape_report(model, report)
+    if report.resolve() in (Path(args.frames).resolve(), Path(args.calib).resolve(), Path(args.out).resolve()):
+        raise ConfigError(f"the report {report} would overwrite an input or the model; give --report")
+    model.save(args.out)
+    with atomic_file(report) as tmp:
+        shape_report(model, tmp)
     print(f"wrote {args.out} and {report}", file=sys.stderr)
     return 0

@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from lipcap.outputs import atomic_file
+
 from .dataset import load_labelled
 from .thresholds import calibrate_thresholds
 
@@ -33,6 +35,7 @@ def main_thresholds(args: argparse.Namespace) -> int:
     if args.report:
         from .report import calibration_sheet
 
-        calibration_sheet(frames, calib, result.per_frame_iou, args.report)
+        with atomic_file(args.report) as tmp:
+            calibration_sheet(frames, calib, result.per_frame_iou, tmp)
         print(f"wrote {args.report}", file=sys.stderr)
     return 0

@@ -13,8 +13,9 @@ from tqdm import tqdm
 from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
 from lipcap.host.calib import Roi
 from lipcap.host.extract import Extractor
-from lipcap.host.roi_follow import RoiFollower
 from lipcap.host.metrics import contour_error
+from lipcap.host.roi_follow import RoiFollower
+from lipcap.outputs import atomic_dir
 from lipcap.overlay import overlay
 
 from .footage import fetch_clip, load_annotations, read_video
@@ -38,8 +39,11 @@ def _crop_view(frame, contour, truth, roi, label):
 
 
 def main_evaluate(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    with atomic_dir(args.out, looks_like_ours=lambda d: (d / "summary.json").is_file()) as out:
+        return _evaluate(args, out)
+
+
+def _evaluate(args: argparse.Namespace, out: Path) -> int:
     frames = read_video(fetch_clip(Path(args.cache) if args.cache else None))
     anns = load_annotations()
     shape = frames[0].shape[:2]
@@ -102,5 +106,5 @@ def main_evaluate(args: argparse.Namespace) -> int:
           f"{summary['held_out_error_pct_of_width']['max']:.1f} % of the lip width over {errs.size} frames; "
           f"lips found in {found}/{len(frames)} clip frames, reaching the ROI's edge in {at_edge}"
           + (f" (ROI followed: moved on {follower.moves} frames)" if follower else ""))
-    print(f"wrote {out}/held_out.png, clip_overlay.mp4, contours.jsonl, calib.json, summary.json")
+    print(f"wrote {args.out}/held_out.png, clip_overlay.mp4, contours.jsonl, calib.json, summary.json")
     return 0

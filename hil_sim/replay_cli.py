@@ -10,6 +10,7 @@ import cv2
 from tqdm import tqdm
 
 from lipcap.firmware_pipeline.config import PipelineConfig
+from lipcap.outputs import atomic_dir
 
 from .sim_device import Faults, SimulatedDevice
 
@@ -18,8 +19,11 @@ def main_replay(args: argparse.Namespace) -> int:
     config = PipelineConfig.load(args.config) if args.config else None
     faults = Faults(drop_every=args.drop_every, duplicate_every=args.duplicate_every,
                     jitter_ms=args.jitter_ms, light_sweep=args.light_sweep)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    with atomic_dir(args.out, looks_like_ours=lambda d: (d / "frames.jsonl").is_file()) as out:
+        return _replay(args, config, faults, out)
+
+
+def _replay(args, config, faults, out: Path) -> int:
     n = 0
     with SimulatedDevice(args.recording, config, timing=args.timing, faults=faults) as dev, \
             (out / "frames.jsonl").open("w") as log, \
@@ -37,7 +41,7 @@ def main_replay(args: argparse.Namespace) -> int:
             bar.update(1)
         errors = list(dev.errors)
     print(f"replayed {n} frames ({dev.config.output_size[0]}x{dev.config.output_size[1]} "
-          f"{dev.config.frame_type}) → {out}", file=sys.stderr)
+          f"{dev.config.frame_type}) → {args.out}", file=sys.stderr)
     for e in errors:
         print(f"lipcap replay: damaged input skipped: {e}", file=sys.stderr)
     return 0

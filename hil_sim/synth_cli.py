@@ -10,6 +10,7 @@ import cv2
 from tqdm import tqdm
 
 from lipcap.errors import ConfigError
+from lipcap.outputs import atomic_dir, is_recording
 
 from .recording import write_metadata
 from .synth import generate_sequence, key_shape_poses, render, sequence_looks
@@ -56,6 +57,7 @@ def write_synthetic(out: Path, n_frames: int, seed: int, lips: str, size: tuple[
 
 def main_synth(args: argparse.Namespace) -> int:
     size = parse_size(args.size)
-    write_synthetic(Path(args.out), args.frames, args.seed, args.lips, size, args.fps, args.format)
+    with atomic_dir(args.out, looks_like_ours=is_recording) as out:
+        write_synthetic(out, args.frames, args.seed, args.lips, size, args.fps, args.format)
     print(f"wrote {args.frames} frames to {args.out}", file=sys.stderr)
     return 0

@@ -20,6 +20,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from lipcap.versioned_json import atomic_write
+
 from .calib import Roi
 from .contour import outer_contour
 from .extract import Extractor, crop_roi
@@ -111,10 +113,10 @@ def main_bench_extract(args: argparse.Namespace) -> int:
     print(f"  shape-model projection (n=3, N=200): median {proj_us:.1f} us/frame; "
           f"E_map mapping: median {map_us:.1f} us/frame")
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"rows": rows, "speedup": round(speedup, 2), "frames": len(frames),
-                       "repeat": args.repeat, "pinning": pinned, "lut_build_ms": round(t_build * 1e3, 1),
-                       "projection_us": round(proj_us, 2), "mapping_us": round(map_us, 2)}, fh, indent=2)
+        atomic_write(args.json, json.dumps({
+            "rows": rows, "speedup": round(speedup, 2), "frames": len(frames), "repeat": args.repeat,
+            "pinning": pinned, "lut_build_ms": round(t_build * 1e3, 1), "projection_us": round(proj_us, 2),
+            "mapping_us": round(map_us, 2)}, indent=2) + "\n")
     return 0
 
 
@@ -161,8 +163,7 @@ def main_bench_accuracy(args: argparse.Namespace) -> int:
         print(f"  {lips:<9}{row['median_px']:>10.3f}{row['p95_px']:>9.3f}{row['max_px']:>9.3f}"
               f"{100 * row['found']:>7.0f}%{row['pixel_level_median_px']:>20.3f}")
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(out, fh, indent=2)
+        atomic_write(args.json, json.dumps(out, indent=2) + "\n")
     return 0
 
 

@@ -20,6 +20,7 @@ from dataclasses import asdict
 import numpy as np
 
 from lipcap.host.temporal import CoefficientTracker, TrackerConfig
+from lipcap.versioned_json import atomic_write
 
 # The defaults before the speech tuning (jump-size holds, slow derivative): the baseline.
 BEFORE = TrackerConfig(min_cutoff_hz=2.0, beta=0.3, d_cutoff_hz=1.0, max_jump_sd=3.0, accept_after=3,
@@ -136,6 +137,5 @@ def main_bench_tracker(args: argparse.Namespace) -> int:
         print(f"    {fps:>5g}  {n['lag50_frames']:>8.2f} {n['lag90_frames']:>8.2f} {n['jitter_ratio']:>7.2f}   "
               f"{b['lag50_frames']:>10.2f} {b['lag90_frames']:>5.2f} {b['jitter_ratio']:>7.2f}")
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(out, fh, indent=2)
+        atomic_write(args.json, json.dumps(out, indent=2) + "\n")
     return 0

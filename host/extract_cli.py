@@ -10,6 +10,7 @@ import cv2
 from tqdm import tqdm
 
 from lipcap.errors import ConfigError
+from lipcap.outputs import atomic_file
 
 from .calib import LipCalibration
 from .extract import Extractor
@@ -71,7 +72,7 @@ def main_extract(args: argparse.Namespace) -> int:
     total = count_frames(source)
     out = Path(args.out)
     n_found = n_bad = n_edge = n = 0
-    with out.open("w") as fh, tqdm(total=total, unit="frame", file=sys.stderr,
+    with atomic_file(out) as tmp, tmp.open("w") as fh, tqdm(total=total, unit="frame", file=sys.stderr,
                                    desc="extract", disable=None) as bar:
         for frame in iter_frames(source):
             t = None if args.independent else frame.index / fps

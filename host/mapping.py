@@ -23,7 +23,7 @@ import numpy as np
 
 from lipcap import __version__
 from lipcap.errors import FileFormatError, InputArrayError
-from lipcap.versioned_json import read_versioned
+from lipcap.versioned_json import atomic_write, read_versioned
 
 FORMAT = "lipcap.mapping"
 VERSION = 1
@@ -73,7 +73,7 @@ class Mapping:
 
         data = {"format": FORMAT, "version": VERSION, "e_map": self.e_map.tolist(),
                 "x": self.x.tolist(), "lipcap_version": __version__, **self.meta}
-        Path(path).write_text(json.dumps(data, indent=2) + "\n")
+        atomic_write(path, json.dumps(data, indent=2) + "\n")
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Mapping":

@@ -21,6 +21,7 @@ from lipcap.firmware_pipeline.config import CropRoi, PipelineConfig
 from lipcap.histogram import DurationHistogram
 from lipcap.link.codec import (FLAG_FOUND, FLAG_HELD, STATUS_NO_LIPS, STATUS_SHUTDOWN, coeffs, hello,
                                status)
+from lipcap.outputs import PendingFile
 from lipcap.versioned_json import atomic_write
 
 from .calib import LipCalibration
@@ -123,7 +124,8 @@ def main_run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda s, f: stop.set())
-    out = open(args.out, "w") if args.out else None
+    pending = PendingFile(args.out, keep_partial=True) if args.out else None  # renamed into place at the end
+    out = open(pending.tmp, "w") if pending else None
     stages, e2e = StageTimes(), DurationHistogram()
     n = found = dropped = light_limited = at_edge = 0
     parts: dict[str, float] = {}
@@ -210,6 +212,11 @@ def main_run(args: argparse.Namespace) -> int:
                       + ("" if follower is None else f" ROI moved by {follower.offset};") + " ms p50/p99: "
                       f"{stages.line()}; capture→sent "
                       f"p50 {e2e.percentile(50):.1f} p99 {e2e.percentile(99):.1f} ms", file=sys.stderr)
+    except BaseException:
+        if pending is not None:
+            out.close()
+            pending.abort()
+        raise
     finally:
         if sender is not None:
             try:
@@ -220,6 +227,8 @@ def main_run(args: argparse.Namespace) -> int:
         if out is not None:
             out.close()
         source.stop()
+    if pending is not None:
+        pending.commit()
     for e in getattr(source, "errors", []):
         print(f"lipcap run: damaged input skipped: {e}", file=sys.stderr)
     el = max(time.monotonic() - t_start, 1e-9)

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from lipcap.errors import ConfigError, FileFormatError
+from lipcap.versioned_json import atomic_write
 
 from .codec import FLAG_FOUND, STATUS_NO_LIPS, Decoder, coeffs, encode, status
 from .transport import Receiver, Sender
@@ -96,7 +97,7 @@ def main_encode(args: argparse.Namespace) -> int:
             lip = [float(x) for x in line["coefficients"]] if "character" in line and "coefficients" in line else []
             out += encode(coeffs(n % 0x10000, ts, vec, lip, FLAG_FOUND))
         n += 1
-    Path(args.out).write_bytes(bytes(out))
+    atomic_write(args.out, bytes(out))
     print(f"encoded {n} messages, {len(out)} bytes → {args.out}", file=sys.stderr)
     return 0
 
@@ -104,8 +105,6 @@ def main_encode(args: argparse.Namespace) -> int:
 def main_decode(args: argparse.Namespace) -> int:
     data = Path(args.input).read_bytes()
     dec = Decoder()
-    with open(args.out, "w") as fh:
-        for msg in dec.feed(data):
-            fh.write(json.dumps(msg.to_json()) + "\n")
+    atomic_write(args.out, "".join(json.dumps(msg.to_json()) + "\n" for msg in dec.feed(data)))
     print(f"decoded: {dec.stats.summary()}", file=sys.stderr)
     return 0

@@ -25,6 +25,7 @@ from tqdm import tqdm
 from lipcap.errors import ConfigError
 from lipcap.hil_sim.recording import bundled_recording, open_recording
 from lipcap.live import CALIB, LIP_MODEL, MAPPING, run_chain
+from lipcap.versioned_json import atomic_write
 
 TARGET_P99_MS = 20.0
 TARGET_RSS_GROWTH_MB = 5.0
@@ -103,7 +104,7 @@ def main_bench_e2e(args: argparse.Namespace) -> int:
     fig.update({"rate_hz": args.rate, "seconds": args.seconds, "baud": args.baud, "display_size": args.size})
     _report(fig)
     if args.json:
-        Path(args.json).write_text(json.dumps(fig, indent=2) + "\n")
+        atomic_write(args.json, json.dumps(fig, indent=2) + "\n")
     return 0
 
 

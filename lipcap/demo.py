@@ -35,6 +35,7 @@ from lipcap.host.extract import Extractor
 from lipcap.host.frame_source import iter_frames, list_images, read_image
 from lipcap.host.metrics import contour_error
 from lipcap.live import CALIB, LIP_MODEL, MAPPING, drawn_frames, opening_pairs, run_chain
+from lipcap.outputs import atomic_dir
 from lipcap.puppet.character import Character, default_character_path
 
 from .overlay import overlay
@@ -208,10 +209,21 @@ def _screen() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+def _earlier_demo(folder: Path) -> bool:
+    return (folder / "summary.json").is_file() or (folder / CALIB).is_file()
+
+
 def main_demo(args: argparse.Namespace) -> int:
     rec = open_recording(args.recording or bundled_recording())
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    # Written beside --out and put in place when complete: an interrupted re-run leaves the
+    # earlier demo's folder as it was.
+    with atomic_dir(args.out, looks_like_ours=_earlier_demo) as out:
+        summary = _demo(args, rec, out)
+    _print_summary(Path(args.out), summary)
+    return 0
+
+
+def _demo(args: argparse.Namespace, rec, out: Path) -> dict:
     files, truth, opening = _truth(rec)
     model, mapping, figures = calibrate_from_recording(rec, out)
     summary = {"recording": str(rec.path), "frames": len(files), "calibration": figures}
@@ -238,8 +250,7 @@ def main_demo(args: argparse.Namespace) -> int:
             n = _side_by_side(out, live, files, truth, display_fps)
             summary["live"]["side_by_side_frames"] = n
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    _print_summary(out, summary)
-    return 0
+    return summary
 
 
 def _live_figures(live, opening, display_fps: float, headless: bool) -> dict:

@@ -125,11 +125,15 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
                 delay = start + frame / args.fps - time.monotonic()
                 if delay > 0:
                     tick.wait(delay)
-    finally:
+    except BaseException:
         if sink is not None:
-            sink.close()
+            sink.abort()  # an earlier video or folder at --out stays as it was
+        raise
+    finally:
         if log is not None:
             log.close()
+    if sink is not None:
+        sink.close()
     lat = ""
     if len(latency):
         lat = (f"; capture→pixels p50 {latency.percentile(50):.1f} ms, p99 {latency.percentile(99):.1f} ms, "

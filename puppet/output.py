@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 
 from lipcap.errors import ConfigError
+from lipcap.outputs import VIDEO_SUFFIXES, pending_frames
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -38,22 +39,40 @@ class FrameSink:
         self.path = Path(out)
         self.count = 0
         self._writer = None
-        if self.path.suffix.lower() == ".mp4":
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+        suffix = self.path.suffix.lower()
+        if suffix in VIDEO_SUFFIXES and suffix != ".mp4":
+            raise ConfigError(f"{self.path}: videos are written as .mp4; give FILE.mp4 or a folder for PNG frames")
+        # Written beside the target and put in place by close(): an earlier video or folder stays
+        # as it was when this one fails or is interrupted (abort()).
+        self._pending = pending_frames(self.path)
+        self._target = self._pending.tmp
+        if suffix == ".mp4":
+            self._writer = cv2.VideoWriter(str(self._target), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
             if not self._writer.isOpened():
+                self._pending.abort()
                 raise ConfigError(f"{self.path}: cannot write an mp4 video here")
-        else:
-            self.path.mkdir(parents=True, exist_ok=True)
 
     def write(self, bgr: np.ndarray) -> None:
         if self._writer is not None:
             self._writer.write(bgr)
-        elif not cv2.imwrite(str(self.path / f"{self.count:06d}.png"), bgr):
+        elif not cv2.imwrite(str(self._target / f"{self.count:06d}.png"), bgr):
             raise ConfigError(f"{self.path}: cannot write PNG frames here")
         self.count += 1
 
     def close(self) -> None:
+        """Finish and put the video or folder in place."""
         if self._writer is not None:
             self._writer.release()
             self._writer = None
+        if self._pending is not None:
+            self._pending.commit()
+            self._pending = None
+
+    def abort(self) -> None:
+        """Discard what was written; an earlier output at the path is left as it was."""
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+        if self._pending is not None:
+            self._pending.abort()
+            self._pending = None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -11,8 +12,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from lipcap.errors import FileFormatError
+from lipcap.errors import ConfigError, FileFormatError
 from lipcap.link.codec import FLAG_FOUND, STATUS, STATUS_NO_LIPS, Message, coeffs
+from lipcap.outputs import atomic_file
 
 from .character import Character, default_character_path
 from .gl import Offscreen, headless_context
@@ -21,15 +23,44 @@ from .pose import PoseFollower
 from .scene import PuppetScene
 
 
+def _finite(value, what: str, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise FileFormatError(f"{where}: {what} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _check_line(line, where: str) -> dict:
+    """One JSON line to render: an object whose timestamps and coefficients are finite numbers."""
+    if not isinstance(line, dict):
+        raise FileFormatError(f"{where}: expected a JSON object, got {type(line).__name__}")
+    for key in ("timestamp", "timestamp_us"):
+        if key in line:
+            _finite(line[key], f'"{key}"', where)
+    if "found" in line and not isinstance(line["found"], bool):
+        raise FileFormatError(f'{where}: "found" must be true or false, got {line["found"]!r}')
+    vec = line.get("character")
+    if vec is not None:
+        if not isinstance(vec, list) or not vec:
+            raise FileFormatError(f'{where}: "character" must be a list of numbers, got {vec!r}')
+        line["character"] = [_finite(v, '"character"', where) for v in vec]
+    return line
+
+
 def read_lines(path: Path) -> list[dict]:
+    """The JSON lines of ``path``, each checked (:func:`_check_line`); errors name the line."""
     lines = []
-    for k, text in enumerate(path.read_text().splitlines(), 1):
-        if not text.strip():
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise FileFormatError(f"{path}: cannot read it as JSON lines ({exc})") from None
+    for k, row in enumerate(text.splitlines(), 1):
+        if not row.strip():
             continue
         try:
-            lines.append(json.loads(text))
+            line = json.loads(row)
         except json.JSONDecodeError as exc:
             raise FileFormatError(f"{path}:{k}: not a JSON line ({exc})") from None
+        lines.append(_check_line(line, f"{path}:{k}"))
     if not lines:
         raise FileFormatError(f"{path}: no lines to render")
     return lines
@@ -58,9 +89,18 @@ def main_render(args: argparse.Namespace) -> int:
     lines = read_lines(path)
     character = Character.load(args.character or default_character_path())
     size = parse_size(args.size)
+    if not (math.isfinite(args.fps) and 0 < args.fps <= 1000):
+        raise ConfigError(f"--fps must be a number in (0, 1000], got {args.fps:g}")
     times = [_line_time(ln, k, args.fps) for k, ln in enumerate(lines)]
+    back = next((k for k in range(1, len(times)) if times[k] < times[k - 1]), None)
+    if back is not None:
+        raise FileFormatError(f"{path}: line {back + 1}'s timestamp {times[back]:g} s is before the line "
+                              f"above it ({times[back - 1]:g} s): timestamps must not decrease")
     t0 = times[0]
     n_frames = int(np.floor((times[-1] - t0) * args.fps + 1e-9)) + 1
+    if n_frames > args.max_frames:
+        raise ConfigError(f"the lines span {times[-1] - t0:g} s: {n_frames} frames at {args.fps:g} fps, more "
+                          f"than --max-frames {args.max_frames}; raise it if that is meant (nothing was written)")
     ctx = headless_context()
     scene = PuppetScene(ctx, character)
     target = Offscreen(ctx, size)
@@ -79,10 +119,12 @@ def main_render(args: argparse.Namespace) -> int:
             scene.draw(pose, size)
             sink.write(cv2.cvtColor(target.read(), cv2.COLOR_RGB2BGR) if args.no_status else
                        draw_status(target.read(), f"frame {f}  {follower.status.state}"))
-    finally:
-        sink.close()
-    if ctx.error != "GL_NO_ERROR":
-        raise FileFormatError(f"OpenGL error while rendering: {ctx.error}")
+        if ctx.error != "GL_NO_ERROR":
+            raise FileFormatError(f"OpenGL error while rendering: {ctx.error}")
+    except BaseException:
+        sink.abort()  # an earlier video at --out stays as it was
+        raise
+    sink.close()
     print(f"rendered {sink.count} frames from {len(lines)} lines → {args.out}", file=sys.stderr)
     return 0
 
@@ -104,8 +146,9 @@ def key_sheet(character: Character, size: tuple[int, int] = (320, 280)) -> np.nd
 
 def main_show(args: argparse.Namespace) -> int:
     character = Character.load(args.character or default_character_path())
-    if not cv2.imwrite(args.out, key_sheet(character)):
-        raise FileFormatError(f"cannot write {args.out}")
+    with atomic_file(args.out) as tmp:
+        if not cv2.imwrite(str(tmp), key_sheet(character)):
+            raise FileFormatError(f"cannot write {args.out} (a .png or .jpg name?)")
     ratios = ", ".join(f"{100 * r:.2f} %" for r in character.explained_variance_ratio)
     print(f"{character.name}: {character.n_vertices} vertices, key shapes {', '.join(character.key_names)}; "
           f"components explain {ratios}")

@@ -7,6 +7,8 @@ import time
 import cv2
 import numpy as np
 
+from lipcap.versioned_json import atomic_write
+
 from .gl import DisplayError
 from .output import parse_size
 from .scene import PuppetScene
@@ -104,7 +106,8 @@ def open_window(args, character, state, stop: threading.Event) -> int:
             if args.screenshot and frames == 10:
                 data = ctx.screen.read(components=3, alignment=1)
                 img = np.frombuffer(data, np.uint8).reshape(fb[1], fb[0], 3)[::-1]
-                cv2.imwrite(args.screenshot, cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+                ok, png = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+                atomic_write(args.screenshot, png.tobytes())
         return 0
     finally:
         glfw.terminate()

@@ -258,3 +258,41 @@ def test_message_pace_refuses_a_video(tmp_path, capsys):
     assert not (tmp_path / "x.mp4").exists()
     assert main(["display", "--headless", "--link", "loop://", "--ease", "-1", "--seconds", "1"]) == 2
     assert "--ease" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("bad,message", [
+    ({"timestamp": float("nan")}, "poses.jsonl:4: \"timestamp\" must be a finite number"),
+    ({"timestamp": 1e308}, "line 5's timestamp"),  # the next line then goes back in time
+    ({"timestamp": -1.0}, "line 4's timestamp -1 s is before"),
+    ({"character": [1.0, "x"]}, "poses.jsonl:4: \"character\" must be a finite number"),
+    ({"character": []}, "poses.jsonl:4: \"character\" must be a list of numbers"),
+    ({"found": "yes"}, "poses.jsonl:4: \"found\" must be true or false"),
+])
+def test_render_refuses_a_bad_line_by_its_number(tmp_path, capsys, bad, message):
+    """One bad line in a file of poses: a clear error naming it, no frames, nothing half-written."""
+    import json
+
+    lines = [{"frame": k, "timestamp": k / 15, "found": True, "character": [0.5, -0.2]} for k in range(6)]
+    lines[3].update(bad)
+    src = tmp_path / "poses.jsonl"
+    src.write_text("".join(json.dumps(ln) + "\n" for ln in lines))
+    assert main(["render", str(src), "--out", str(tmp_path / "frames"), "--size", "80x60"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["poses.jsonl"]
+
+
+def test_render_refuses_a_gap_that_would_run_away(tmp_path, capsys):
+    src = tmp_path / "poses.jsonl"
+    src.write_text('{"timestamp": 0.0, "character": [0.1]}\n{"timestamp": 1e6, "character": [0.2]}\n')
+    assert main(["render", str(src), "--out", str(tmp_path / "f"), "--fps", "15"]) == 2
+    assert "more than --max-frames" in capsys.readouterr().err and not (tmp_path / "f").exists()
+
+
+def test_render_refuses_a_frame_rate_that_makes_no_sense(tmp_path, capsys):
+    src = tmp_path / "poses.jsonl"
+    src.write_text('{"timestamp": 0.0, "character": [0.1]}\n{"timestamp": 1.0, "character": [0.2]}\n')
+    for fps in ("-1", "0", "nan", "1000000"):
+        assert main(["render", str(src), "--out", str(tmp_path / "f"), "--fps", fps]) == 2
+        assert "--fps" in capsys.readouterr().err
+    assert not (tmp_path / "f").exists()
