@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from lipcap.errors import ConfigError, FileFormatError
+from lipcap.jsonlines import read_pose_lines
 from lipcap.versioned_json import atomic_write
 
 from .codec import FLAG_FOUND, STATUS_NO_LIPS, Decoder, coeffs, encode, status
@@ -79,14 +80,16 @@ def main_encode(args: argparse.Namespace) -> int:
     src = Path(args.input)
     out = bytearray()
     n = 0
-    for k, text in enumerate(src.read_text().splitlines(), 1):
-        if not text.strip():
-            continue
-        try:
-            line = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise FileFormatError(f"{src}:{k}: not a JSON line ({exc})") from None
-        ts = int(line.get("timestamp_us", line.get("frame", n)))
+    for k, line in read_pose_lines(src, "to encode"):
+        # µs on the wire: "timestamp_us", else "timestamp" (seconds, as lipcap run writes), else the frame.
+        if "timestamp_us" in line:
+            ts = int(line["timestamp_us"])
+        elif "timestamp" in line:
+            ts = int(round(line["timestamp"] * 1e6))
+        else:
+            ts = int(line.get("frame", n))
+        if not 0 <= ts < 2**63:
+            raise FileFormatError(f"{src}:{k}: timestamp {ts} µs is out of range (0 … 2^63)")
         if not line.get("found", True):
             out += encode(status(n % 0x10000, ts, STATUS_NO_LIPS))
         else:
@@ -105,6 +108,10 @@ def main_encode(args: argparse.Namespace) -> int:
 def main_decode(args: argparse.Namespace) -> int:
     data = Path(args.input).read_bytes()
     dec = Decoder()
-    atomic_write(args.out, "".join(json.dumps(msg.to_json()) + "\n" for msg in dec.feed(data)))
+    messages = list(dec.feed(data))
+    if not messages:  # an empty file of lines would look like a capture of silence
+        raise FileFormatError(f"{args.input}: no lipcap frame in its {len(data)} bytes ({dec.stats.summary()}); "
+                              f"is it a capture of the link (docs/protocol.md)?")
+    atomic_write(args.out, "".join(json.dumps(msg.to_json()) + "\n" for msg in messages))
     print(f"decoded: {dec.stats.summary()}", file=sys.stderr)
     return 0

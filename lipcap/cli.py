@@ -6,6 +6,7 @@ never imports depthai.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Callable, Sequence
 
@@ -398,6 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
         "Run 'lipcap COMMAND --help' for each command.",
     )
     parser.add_argument("--version", action="version", version=f"lipcap {__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="show the full traceback of an error (also: LIPCAP_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for add in (_add_demo, _add_extract, _add_calibrate, _add_synth, _add_bench, _add_footage, _add_link,
                 _add_puppet, _add_device, _add_run):
@@ -408,15 +411,30 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    debug = args.debug or os.environ.get("LIPCAP_DEBUG") == "1"
     try:
         check_paths(parser, args)  # before any work: outputs that would destroy an input, missing folders
         return args.func(args)
     except LipcapError as exc:
+        if debug:
+            raise
         print(f"lipcap: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file that cannot be opened: a folder, no permission, a full disk
+        if debug:
+            raise
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"lipcap: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("lipcap: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a case lipcap does not check yet: one line, not a traceback
+        if debug:
+            raise
+        print(f"lipcap: internal error ({type(exc).__name__}: {exc}); this is a bug in lipcap: rerun with "
+              f"--debug for the traceback and report it", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

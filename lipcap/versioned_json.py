@@ -89,10 +89,19 @@ def read_versioned_npz(path: str | os.PathLike, fmt: str, version: int, names: t
             arrays = {k: np.array(z[k]) for k in names}
     except FileNotFoundError:
         raise FileFormatError(f"{path}: {what} not found") from None
-    except (OSError, ValueError, KeyError, UnicodeDecodeError, json.JSONDecodeError, zipfile.BadZipFile) as exc:
-        raise FileFormatError(f"{path}: not a readable lipcap {what} ({exc})") from None
+    except IsADirectoryError:
+        raise FileFormatError(f"{path}: is a folder, not a lipcap {what}") from None
+    except KeyError as exc:
+        raise FileFormatError(f"{path}: not a lipcap {what}: it has no {exc} array (damaged, or another "
+                              f"kind of .npz)") from None
+    except (OSError, EOFError, ValueError, UnicodeDecodeError, json.JSONDecodeError, zipfile.BadZipFile):
+        # numpy's own messages here (e.g. "allow_pickle") would mislead: the file is damaged.
+        size = path.stat().st_size if path.is_file() else 0
+        raise FileFormatError(f"{path}: not a readable lipcap {what} ({'empty' if size == 0 else 'damaged'} "
+                              f"file, {size} bytes)" + (f"; {fix}" if fix else "")) from None
     if not isinstance(header, dict) or header.get("format") != fmt:
-        raise FileFormatError(f"{path}: not a lipcap {what} (format {header.get('format')!r})")
+        got = header.get("format") if isinstance(header, dict) else type(header).__name__
+        raise FileFormatError(f"{path}: not a lipcap {what} (format {got!r})")
     if header.get("version") != version:
         raise FileFormatError(f"{path}: {what} version {header.get('version')!r} is not supported "
                               f"(this lipcap reads version {version})" + (f"; {fix}" if fix else ""))

@@ -14,6 +14,7 @@ from tqdm import tqdm
 
 from lipcap.errors import ConfigError, FileFormatError
 from lipcap.link.codec import FLAG_FOUND, STATUS, STATUS_NO_LIPS, Message, coeffs
+from lipcap.jsonlines import read_pose_lines
 from lipcap.outputs import atomic_file
 
 from .character import Character, default_character_path
@@ -21,49 +22,6 @@ from .gl import Offscreen, headless_context
 from .output import FrameSink, draw_status, parse_size
 from .pose import PoseFollower
 from .scene import PuppetScene
-
-
-def _finite(value, what: str, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise FileFormatError(f"{where}: {what} must be a finite number, got {value!r}")
-    return float(value)
-
-
-def _check_line(line, where: str) -> dict:
-    """One JSON line to render: an object whose timestamps and coefficients are finite numbers."""
-    if not isinstance(line, dict):
-        raise FileFormatError(f"{where}: expected a JSON object, got {type(line).__name__}")
-    for key in ("timestamp", "timestamp_us"):
-        if key in line:
-            _finite(line[key], f'"{key}"', where)
-    if "found" in line and not isinstance(line["found"], bool):
-        raise FileFormatError(f'{where}: "found" must be true or false, got {line["found"]!r}')
-    vec = line.get("character")
-    if vec is not None:
-        if not isinstance(vec, list) or not vec:
-            raise FileFormatError(f'{where}: "character" must be a list of numbers, got {vec!r}')
-        line["character"] = [_finite(v, '"character"', where) for v in vec]
-    return line
-
-
-def read_lines(path: Path) -> list[dict]:
-    """The JSON lines of ``path``, each checked (:func:`_check_line`); errors name the line."""
-    lines = []
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise FileFormatError(f"{path}: cannot read it as JSON lines ({exc})") from None
-    for k, row in enumerate(text.splitlines(), 1):
-        if not row.strip():
-            continue
-        try:
-            line = json.loads(row)
-        except json.JSONDecodeError as exc:
-            raise FileFormatError(f"{path}:{k}: not a JSON line ({exc})") from None
-        lines.append(_check_line(line, f"{path}:{k}"))
-    if not lines:
-        raise FileFormatError(f"{path}: no lines to render")
-    return lines
 
 
 def _line_time(line: dict, k: int, fps: float) -> float:
@@ -74,19 +32,20 @@ def _line_time(line: dict, k: int, fps: float) -> float:
     return k / fps
 
 
-def _as_message(line: dict, k: int, path: Path) -> Message:
+def _as_message(line: dict, k: int, where: str) -> Message:
     if not line.get("found", True):
         return Message(STATUS, k % 65536, 0, 0, status=STATUS_NO_LIPS)
     vec = line.get("character")
     if vec is None:
-        raise FileFormatError(f"{path}: line {k + 1} has no \"character\" coefficients "
+        raise FileFormatError(f"{where}: no \"character\" coefficients "
                               "(run lipcap calibrate mapping and lipcap run, or the demo)")
     return coeffs(k % 65536, 0, vec, (), FLAG_FOUND)
 
 
 def main_render(args: argparse.Namespace) -> int:
     path = Path(args.input)
-    lines = read_lines(path)
+    numbered = read_pose_lines(path, "to render")
+    lines, line_no = [ln for _, ln in numbered], [k for k, _ in numbered]
     character = Character.load(args.character or default_character_path())
     size = parse_size(args.size)
     if not (math.isfinite(args.fps) and 0 < args.fps <= 1000):
@@ -94,7 +53,7 @@ def main_render(args: argparse.Namespace) -> int:
     times = [_line_time(ln, k, args.fps) for k, ln in enumerate(lines)]
     back = next((k for k in range(1, len(times)) if times[k] < times[k - 1]), None)
     if back is not None:
-        raise FileFormatError(f"{path}: line {back + 1}'s timestamp {times[back]:g} s is before the line "
+        raise FileFormatError(f"{path}:{line_no[back]}: timestamp {times[back]:g} s is before the line "
                               f"above it ({times[back - 1]:g} s): timestamps must not decrease")
     t0 = times[0]
     n_frames = int(np.floor((times[-1] - t0) * args.fps + 1e-9)) + 1
@@ -112,7 +71,7 @@ def main_render(args: argparse.Namespace) -> int:
             now = f / args.fps
             # Frame-accurate: every line whose timestamp has come is applied before this frame.
             while nxt < len(lines) and times[nxt] - t0 <= now + 1e-9:
-                follower.message(_as_message(lines[nxt], nxt, path), times[nxt] - t0)
+                follower.message(_as_message(lines[nxt], nxt, f"{path}:{line_no[nxt]}"), times[nxt] - t0)
                 nxt += 1
             pose = follower.update(now)
             target.use()

@@ -255,3 +255,35 @@ def test_render_over_an_existing_video_with_a_bad_line_leaves_it(tmp_path, capsy
     assert rc == 2 and "Traceback" not in err, err
     assert video.read_bytes() == b"the earlier video"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["puppet.mp4", "run.jsonl"]
+
+
+INPUT_COMMANDS = [(cmd, parser) for cmd, parser in COMMANDS if _input_actions(parser)]
+
+
+@pytest.mark.parametrize("kind", ["missing", "folder", "empty", "junk"])
+@pytest.mark.parametrize("cmd,parser", INPUT_COMMANDS, ids=[" ".join(c) for c, _ in INPUT_COMMANDS])
+def test_unusable_inputs_give_one_line_and_no_traceback(cmd, parser, kind, tmp_path, capsys):
+    """Every input of the command is missing, an empty folder, a 0-byte file or junk bytes: the
+    command says so in one line (exit 2), writes nothing and changes nothing."""
+    if cmd in (("bench", "e2e"),):
+        pytest.skip("bench e2e starts the whole chain before it reads --models")
+    argv, paths = _argv(cmd, parser, tmp_path)
+    for action in _input_actions(parser):
+        if action.dest in paths:
+            path = Path(paths[action.dest][1])
+            path.unlink()
+        else:  # an optional input: give it too
+            path = tmp_path / f"in_{action.dest}"
+            path.unlink(missing_ok=True)
+            argv += [action.option_strings[-1], str(path)]
+        if kind == "folder":
+            path.mkdir()
+        elif kind == "empty":
+            path.write_bytes(b"")
+        elif kind == "junk":
+            path.write_bytes(bytes(range(256)) * 4)
+    before = _tree_digest(tmp_path)
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, (rc, err)
+    assert _tree_digest(tmp_path) == before

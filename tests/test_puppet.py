@@ -262,8 +262,8 @@ def test_message_pace_refuses_a_video(tmp_path, capsys):
 
 @pytest.mark.parametrize("bad,message", [
     ({"timestamp": float("nan")}, "poses.jsonl:4: \"timestamp\" must be a finite number"),
-    ({"timestamp": 1e308}, "line 5's timestamp"),  # the next line then goes back in time
-    ({"timestamp": -1.0}, "line 4's timestamp -1 s is before"),
+    ({"timestamp": 1e308}, "poses.jsonl:5: timestamp"),  # the next line then goes back in time
+    ({"timestamp": -1.0}, "poses.jsonl:4: timestamp -1 s is before"),
     ({"character": [1.0, "x"]}, "poses.jsonl:4: \"character\" must be a finite number"),
     ({"character": []}, "poses.jsonl:4: \"character\" must be a list of numbers"),
     ({"found": "yes"}, "poses.jsonl:4: \"found\" must be true or false"),
