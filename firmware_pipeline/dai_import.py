@@ -9,6 +9,11 @@ def depthai():
     unless the user set them (it would otherwise send usage telemetry and print a USB note)."""
     os.environ.setdefault("DEPTHAI_TELEMETRY", "0")
     os.environ.setdefault("DEPTHAI_LEVEL", "error")
+    # depthai's own crash handler (backward-cpp) allocates memory inside its SIGABRT handler: when
+    # the abort came from glibc finding a damaged heap, it deadlocks on malloc's lock and the
+    # process hangs for ever instead of ending (seen in depthai 3.12.0 on the host). Without it
+    # the process ends at once and whatever supervises it (the chain, a test, a user) sees that.
+    os.environ.setdefault("DEPTHAI_INSTALL_SIGNAL_HANDLER", "0")
     import depthai as dai
 
     return dai

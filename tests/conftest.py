@@ -7,6 +7,7 @@ import os
 
 os.environ.setdefault("DEPTHAI_TELEMETRY", "0")
 os.environ.setdefault("DEPTHAI_LEVEL", "warn")
+os.environ.setdefault("DEPTHAI_INSTALL_SIGNAL_HANDLER", "0")  # see firmware_pipeline/dai_import.py
 
 import pytest  # noqa: E402
 

@@ -168,16 +168,31 @@ def test_render_command_writes_frames(tmp_path, dog, gl):
 
 @pytest.mark.skipif(shutil.which("Xvfb") is None, reason="Xvfb is not installed (apt-get install xvfb)")
 def test_windowed_display_under_xvfb(tmp_path):
-    display = ":97"
-    xvfb = subprocess.Popen(["Xvfb", display, "-screen", "0", "800x600x24", "-nolisten", "tcp"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    import select
+    import signal
+    import threading
+
+    # Xvfb picks a free display and writes its number once it accepts clients (-displayfd):
+    # no fixed number another suite may hold, no race with its start.
+    ready_r, ready_w = os.pipe()
+    xvfb = subprocess.Popen(["Xvfb", "-displayfd", str(ready_w), "-screen", "0", "800x600x24", "-nolisten", "tcp"],
+                            pass_fds=(ready_w,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(ready_w)
     try:
+        assert select.select([ready_r], [], [], 30)[0], "Xvfb did not start in 30 s"
+        display = ":" + os.read(ready_r, 64).decode().strip()
         shot = tmp_path / "window.png"
         env = {**os.environ, "DISPLAY": display}
-        out = subprocess.run([sys.executable, "-m", "lipcap.cli", "display", "--link", "loop://",
-                              "--seconds", "1.5", "--screenshot", str(shot)],
-                             env=env, capture_output=True, text=True, timeout=60)
-        assert out.returncode == 0, out.stderr
+        proc = subprocess.Popen([sys.executable, "-m", "lipcap.cli", "display", "--link", "loop://",
+                                 "--screenshot", str(shot)],
+                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # The window saves its 10th frame (written whole, then renamed); then it is closed.
+        tick, deadline = threading.Event(), time.monotonic() + 60
+        while not shot.exists() and proc.poll() is None and time.monotonic() < deadline:
+            tick.wait(0.05)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0 and shot.exists(), err
         img = cv2.imread(str(shot))
         assert img is not None and img.shape[:2] == (480, 640)
         from lipcap.puppet.scene import BACKGROUND
@@ -186,6 +201,7 @@ def test_windowed_display_under_xvfb(tmp_path):
         assert 0.2 < bg.mean() < 0.8  # the character fills the middle of the window
         assert img[-10:, :200].mean() < 120  # the status bar along the bottom
     finally:
+        os.close(ready_r)
         xvfb.terminate()
         xvfb.wait(10)
 
