@@ -12,8 +12,7 @@ from typing import Callable, Sequence
 
 from . import __version__
 from .errors import LipcapError
-from .outputs import (check_paths, input_path, log_file, output_dir, output_file, output_file_or_dir,
-                      source_input)
+from .outputs import InputPath, LogFile, OutputDir, OutputFile, OutputFileOrDir, check_paths, source_input
 
 
 # Every field of lipcap.host.temporal.TrackerConfig (tests/test_cli.py checks the list is whole).
@@ -33,11 +32,14 @@ def _add_extract(sub: argparse._SubParsersAction) -> None:
         description="Extract the outer lip contour of each frame and write one JSON line per "
         'frame: {"frame", "file", "found", "contour": [[x, y], ...]} in input-frame pixels.',
     )
-    p.add_argument("input", type=input_path, help="folder of images (sorted by name), a video file or a lipcap recording")
-    p.add_argument("--calib", type=input_path, required=True, help="calibration JSON from 'lipcap calibrate thresholds'")
-    p.add_argument("--out", type=output_file, required=True, help="output JSON-lines file")
+    p.add_argument("input", type=InputPath,
+                   help="folder of images (sorted by name), a video file or a lipcap recording")
+    p.add_argument("--calib", type=InputPath, required=True,
+                   help="calibration JSON from 'lipcap calibrate thresholds'")
+    p.add_argument("--out", type=OutputFile, required=True, help="output JSON-lines file")
     p.add_argument("--points", type=int, default=200, help="contour points N (even, default 200)")
-    p.add_argument("--model", type=input_path, help='lip shape model: adds "coefficients" (in SDs): filtered over time, '
+    p.add_argument("--model", type=InputPath,
+                   help='lip shape model: adds "coefficients" (in SDs): filtered over time, '
                    'with "state" tracking/held/lost, unless --independent')
     p.add_argument("--independent", action="store_true",
                    help="treat every image on its own (no tracking over time); for unrelated stills")
@@ -59,12 +61,12 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
         description="Choose HSI thresholds, an area threshold and an ROI that best reproduce "
         "hand-made lip masks; print the IoU per frame; write a versioned calibration JSON.",
     )
-    t.add_argument("frames", type=input_path, help="folder of images")
-    t.add_argument("--masks", type=input_path, required=True,
+    t.add_argument("frames", type=InputPath, help="folder of images")
+    t.add_argument("--masks", type=InputPath, required=True,
                    help="folder of binary PNG masks with the frames' file stems (white = lip)")
-    t.add_argument("--out", type=output_file, required=True, help="calibration JSON to write")
+    t.add_argument("--out", type=OutputFile, required=True, help="calibration JSON to write")
     t.add_argument("--margin", type=int, default=16, help="ROI margin around the masks' union, px")
-    t.add_argument("--report", type=output_file, help="optional PNG: frames with true and calibrated masks")
+    t.add_argument("--report", type=OutputFile, help="optional PNG: frames with true and calibrated masks")
     t.set_defaults(func=_run("lipcap.calibration.thresholds_cli", "main_thresholds"))
     s = csub.add_parser(
         "shape",
@@ -73,9 +75,9 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
         "model, print the explained variance per component, and write the model plus a PNG "
         "report (mean ± 1 SD per component, explained-variance bars).",
     )
-    s.add_argument("frames", type=input_path, help="folder of images or a video")
-    s.add_argument("--calib", type=input_path, required=True, help="threshold calibration JSON")
-    s.add_argument("--out", type=output_file, required=True, help="model file to write (.npz)")
+    s.add_argument("frames", type=InputPath, help="folder of images or a video")
+    s.add_argument("--calib", type=InputPath, required=True, help="threshold calibration JSON")
+    s.add_argument("--out", type=OutputFile, required=True, help="model file to write (.npz)")
     s.add_argument("--components", type=int, help="components kept (default: enough for --variance)")
     s.add_argument("--variance", type=float, default=0.95,
                    help="cumulative explained variance to reach when --components is not given")
@@ -83,7 +85,7 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--normalisation", choices=["corners", "roi-centre"], default="corners",
                    help="subtract the mouth corners' midpoint (default: rig slip does not count as "
                    "shape) or the ROI centre")
-    s.add_argument("--report", type=output_file, help="PNG report path (default: the model path with .png)")
+    s.add_argument("--report", type=OutputFile, help="PNG report path (default: the model path with .png)")
     s.set_defaults(func=_run("lipcap.calibration.shape_cli", "main_shape"))
     m = csub.add_parser(
         "mapping",
@@ -92,17 +94,18 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
         "match them to the character's key shapes, fit E_map = A_cg Aᵀ (A Aᵀ)⁻¹ with "
         "A = X A_lip S, and print the residual of the mapped key frames.",
     )
-    m.add_argument("--lip-model", type=input_path, required=True, help="lip shape model from 'lipcap calibrate shape'")
+    m.add_argument("--lip-model", type=InputPath, required=True,
+                   help="lip shape model from 'lipcap calibrate shape'")
     m.add_argument("--keys", required=True,
                    help="KEY=FRAME,… e.g. open=a.png,closed=b.png,clenched=c.png,e=d.png "
                    "(a key may repeat for several frames)")
-    m.add_argument("--recording", type=input_path, help="folder or video that integer FRAMEs index into")
-    m.add_argument("--character", type=input_path, help="character file (default: the bundled dog)")
+    m.add_argument("--recording", type=InputPath, help="folder or video that integer FRAMEs index into")
+    m.add_argument("--character", type=InputPath, help="character file (default: the bundled dog)")
     m.add_argument("--character-components", type=int,
                    help="character components n_cg driven (default 2, as in the paper)")
     m.add_argument("--x", help="exchange matrix X: 'paper' (= -1,0,0;0,-1,0) or rows "
                    "'1,0,0;0,1,0'; default: the paper's pattern with signs chosen from the data")
-    m.add_argument("--out", type=output_file, required=True, help="mapping JSON to write")
+    m.add_argument("--out", type=OutputFile, required=True, help="mapping JSON to write")
     m.set_defaults(func=_run("lipcap.calibration.mapping_cli", "main_mapping"))
 
 
@@ -113,7 +116,7 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
         description="Generate deterministic synthetic mouth frames (natural or blue lips) with "
         "the true outer contour of each frame (truth.jsonl) and lip masks (masks/).",
     )
-    p.add_argument("--out", type=output_dir, required=True, help="output folder")
+    p.add_argument("--out", type=OutputDir, required=True, help="output folder")
     p.add_argument("--frames", type=int, default=120, help="number of frames (default 120)")
     p.add_argument("--lips", choices=["natural", "blue"], default="natural")
     p.add_argument("--seed", type=int, default=0)
@@ -135,7 +138,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     )
     e.add_argument("--frames", type=int, default=200, help="distinct frames (default 200)")
     e.add_argument("--repeat", type=int, default=3, help="passes over the frames (default 3)")
-    e.add_argument("--json", type=output_file, help="also write the figures as JSON here")
+    e.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     e.set_defaults(func=_run("lipcap.host.bench", "main_bench_extract"))
     a = bsub.add_parser(
         "accuracy",
@@ -146,7 +149,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--frames", type=int, default=100, help="test frames per lip type (default 100)")
     a.add_argument("--calib-frames", type=int, default=15, help="calibration frames (default 15)")
     a.add_argument("--lips", nargs="+", choices=["natural", "blue"], default=["natural", "blue"])
-    a.add_argument("--json", type=output_file, help="also write the figures as JSON here")
+    a.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     a.set_defaults(func=_run("lipcap.host.bench", "main_bench_accuracy"))
     tr = bsub.add_parser(
         "tracker", help="the temporal filter on speech: lag on fast openings, jitter at rest, R²",
@@ -155,10 +158,11 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         "tracked), (2) a step of --step SD with noise (frames to 50 %% and 90 %%), (3) a still mouth "
         "with the same noise (output SD / input SD), at each --fps.")
     tr.add_argument("--frames", type=int, default=150, help="frames of the speaking sequence (default 150)")
-    tr.add_argument("--fps", type=float, nargs="+", default=[15.0, 30.0, 60.0], help="camera rates (default 15 30 60)")
+    tr.add_argument("--fps", type=float, nargs="+", default=[15.0, 30.0, 60.0],
+                    help="camera rates (default 15 30 60)")
     tr.add_argument("--step", type=float, default=3.0, help="step size, SD (default 3: closed to wide open)")
     tr.add_argument("--noise", type=float, default=0.05, help="per-frame noise, SD (default 0.05)")
-    tr.add_argument("--json", type=output_file, help="also write the figures as JSON here")
+    tr.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     tr.set_defaults(func=_run("lipcap.host.bench_tracker", "main_bench_tracker"))
     k = bsub.add_parser("link", help="serial codec throughput and message rates per baud rate",
                         description="Encode and decode COEFFS messages; print throughput, bytes per "
@@ -187,9 +191,10 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     e2.add_argument("--baud", type=int, default=115200)
     e2.add_argument("--size", default="320x240", help="display size WxH (default 320x240)")
     e2.add_argument("--warmup", type=float, default=5.0, help="seconds left out at the start (default 5)")
-    e2.add_argument("--models", type=input_path, help="folder with calib.json, lip_model.npz, mapping.json (default: "
+    e2.add_argument("--models", type=InputPath,
+                    help="folder with calib.json, lip_model.npz, mapping.json (default: "
                     "calibrated on the bundled recording first)")
-    e2.add_argument("--json", type=output_file, help="also write the figures as JSON here")
+    e2.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     e2.set_defaults(func=_run("lipcap.bench_e2e", "main_bench_e2e"))
 
 
@@ -207,7 +212,8 @@ def _add_footage(sub: argparse._SubParsersAction) -> None:
                         description="For each hand-annotated frame: calibrate on the others, extract it and "
                         "print the contour error (px and % of lip width). Then calibrate on all of them "
                         "and run the whole clip, writing overlays into DIR.")
-    e.add_argument("--out", type=output_dir, default="lipcap-footage", help="output folder (default ./lipcap-footage)")
+    e.add_argument("--out", type=OutputDir, default="lipcap-footage",
+                   help="output folder (default ./lipcap-footage)")
     e.add_argument("--margin", type=int, default=16, help="ROI margin around the masks, px")
     e.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP)
     e.add_argument("--cache", help="cache folder (default $LIPCAP_CACHE or ~/.cache/lipcap)")
@@ -230,14 +236,14 @@ def _add_link(sub: argparse._SubParsersAction) -> None:
                         description="One COEFFS message per line (the line's \"character\" vector, or "
                         "\"coefficients\" where it has none); a line with \"found\": false becomes a "
                         "no-lips STATUS. Sequence numbers count from 0.")
-    e.add_argument("input", type=input_path)
-    e.add_argument("--out", type=output_file, required=True)
+    e.add_argument("input", type=InputPath)
+    e.add_argument("--out", type=OutputFile, required=True)
     e.set_defaults(func=_run("lipcap.link.cli", "main_encode"))
     d = lsub.add_parser("decode", help="captured wire bytes → JSON lines, errors on stderr",
                         description="Decode a captured byte stream: one JSON line per valid message "
                         "(type, seq, timestamp, coefficients …) and a summary of errors on stderr.")
-    d.add_argument("input", type=input_path)
-    d.add_argument("--out", type=output_file, required=True)
+    d.add_argument("input", type=InputPath)
+    d.add_argument("--out", type=OutputFile, required=True)
     d.set_defaults(func=_run("lipcap.link.cli", "main_decode"))
 
 
@@ -247,12 +253,13 @@ def _add_puppet(sub: argparse._SubParsersAction) -> None:
         description="Read the serial link, check HELLO against the character, animate on COEFFS, ease "
         "to neutral and show 'no signal' after 0.5 s without messages. Windowed (glfw) by default; "
         "--headless renders offscreen and writes frames to --out (a folder or an .mp4).")
-    d.add_argument("--link", required=True, help="serial URL or path: /dev/ttyUSB0, a pty, socket://127.0.0.1:PORT")
+    d.add_argument("--link", required=True,
+                   help="serial URL or path: /dev/ttyUSB0, a pty, socket://127.0.0.1:PORT")
     d.add_argument("--baud", type=int, default=115200)
-    d.add_argument("--character", type=input_path, help="character file (default: the bundled dog)")
+    d.add_argument("--character", type=InputPath, help="character file (default: the bundled dog)")
     d.add_argument("--fullscreen", action="store_true")
     d.add_argument("--headless", action="store_true", help="render offscreen (EGL), no window")
-    d.add_argument("--out", type=output_file_or_dir, help="with --headless: a folder for PNG frames, or FILE.mp4")
+    d.add_argument("--out", type=OutputFileOrDir, help="with --headless: a folder for PNG frames, or FILE.mp4")
     d.add_argument("--size", default="640x480", help="window or frame size WxH (default 640x480)")
     d.add_argument("--fps", type=float, default=30.0, help="frames per second drawn (default 30)")
     d.add_argument("--hold", type=float, default=0.5,
@@ -263,8 +270,9 @@ def _add_puppet(sub: argparse._SubParsersAction) -> None:
                    help="headless: 'fixed' draws at --fps (for a video); 'message' also draws the moment "
                         "a pose arrives (lowest latency)")
     d.add_argument("--seconds", type=float, help="stop after this long (default: run until stopped)")
-    d.add_argument("--screenshot", type=output_file, help="windowed: save the 10th frame as a PNG (for checks)")
-    d.add_argument("--log", type=log_file, help="with --headless: one JSON line per drawn frame (seq shown, state, pose, "
+    d.add_argument("--screenshot", type=OutputFile, help="windowed: save the 10th frame as a PNG (for checks)")
+    d.add_argument("--log", type=LogFile,
+                   help="with --headless: one JSON line per drawn frame (seq shown, state, pose, "
                    "latency_ms from capture to pixels for a new pose)")
     d.set_defaults(func=_run("lipcap.puppet.display_cli", "main_display"))
     r = sub.add_parser(
@@ -273,11 +281,12 @@ def _add_puppet(sub: argparse._SubParsersAction) -> None:
         "with \"found\": false shows the held/neutral pose as the display would). --out DIR writes "
         "numbered PNGs, FILE.mp4 a video, frame-accurate to the lines' timestamps "
         "(\"timestamp_us\", else the line index at --fps).")
-    r.add_argument("input", type=input_path, help="JSON lines with \"character\" (lipcap run --out, e.g. lipcap-demo/live/run.jsonl)")
-    r.add_argument("--out", type=output_file_or_dir, required=True, help="FILE.mp4 or a folder")
+    r.add_argument("input", type=InputPath,
+                   help="JSON lines with \"character\" (lipcap run --out, e.g. lipcap-demo/live/run.jsonl)")
+    r.add_argument("--out", type=OutputFileOrDir, required=True, help="FILE.mp4 or a folder")
     r.add_argument("--size", default="640x480")
     r.add_argument("--fps", type=float, default=15.0, help="frames per second of the output (default 15)")
-    r.add_argument("--character", type=input_path, help="character file (default: the bundled dog)")
+    r.add_argument("--character", type=InputPath, help="character file (default: the bundled dog)")
     r.add_argument("--no-status", action="store_true", help="leave out the status line")
     r.add_argument("--max-frames", type=int, default=216000,
                    help="refuse to render more frames than this (default 216000: an hour at 60 fps)")
@@ -286,8 +295,8 @@ def _add_puppet(sub: argparse._SubParsersAction) -> None:
     csub = c.add_subparsers(dest="character_cmd", metavar="STEP", required=True)
     s = csub.add_parser("show", help="a picture of the character's key shapes",
                         description="Render the character's key shapes side by side into a PNG.")
-    s.add_argument("--out", type=output_file, required=True, help="PNG to write")
-    s.add_argument("--character", type=input_path, help="character file (default: the bundled dog)")
+    s.add_argument("--out", type=OutputFile, required=True, help="PNG to write")
+    s.add_argument("--character", type=InputPath, help="character file (default: the bundled dog)")
     s.set_defaults(func=_run("lipcap.puppet.render_cli", "main_show"))
 
 
@@ -297,15 +306,15 @@ def _add_device(sub: argparse._SubParsersAction) -> None:
     s = psub.add_parser("show", help="print the graph built without a device (dry run)",
                         description="Build the graph in dai.Pipeline(False) and print its nodes, links, "
                         "crop and frame types. Never looks for a device.")
-    s.add_argument("--config", type=input_path, help="pipeline configuration JSON (default: built-in)")
+    s.add_argument("--config", type=InputPath, help="pipeline configuration JSON (default: built-in)")
     s.set_defaults(func=_run("lipcap.firmware_pipeline.cli", "main_show"))
     r = sub.add_parser(
         "replay", help="write the frames as the simulated device delivers them",
         description="Play a recording through the simulated device (the same DepthAI graph, ImageManip "
         "on the host) and write each delivered frame as a PNG plus frames.jsonl (seq, timestamp, latency).")
-    r.add_argument("recording", type=input_path, help="recording folder, folder of images or video")
-    r.add_argument("--config", type=input_path, help="pipeline configuration JSON (default: no crop)")
-    r.add_argument("--out", type=output_dir, required=True)
+    r.add_argument("recording", type=InputPath, help="recording folder, folder of images or video")
+    r.add_argument("--config", type=InputPath, help="pipeline configuration JSON (default: no crop)")
+    r.add_argument("--out", type=OutputDir, required=True)
     r.add_argument("--timing", choices=["fast", "recorded"], default="fast")
     r.add_argument("--drop-every", type=int, default=0, help="fault: drop every k-th frame")
     r.add_argument("--duplicate-every", type=int, default=0, help="fault: send every k-th frame twice")
@@ -316,10 +325,12 @@ def _add_device(sub: argparse._SubParsersAction) -> None:
         "record", help="write a recording from the simulated device or an OAK",
         description="Record whole frames (no crop) from --source sim:REC or oak[:ID] into a recording "
         "folder (hil_sim/RECORDING.md). Only --source oak looks for hardware.")
-    c.add_argument("--source", type=source_input, required=True, help="sim:RECORDING, oak, or oak:<device id or IP>")
-    c.add_argument("--out", type=output_dir, required=True)
+    c.add_argument("--source", type=source_input, required=True,
+                   help="sim:RECORDING, oak, or oak:<device id or IP>")
+    c.add_argument("--out", type=OutputDir, required=True)
     c.add_argument("--seconds", type=float, help="stop after this long (sim: paced like a camera)")
-    c.add_argument("--config", type=input_path, help="oak: pipeline configuration JSON for the sensor size and fps")
+    c.add_argument("--config", type=InputPath,
+                   help="oak: pipeline configuration JSON for the sensor size and fps")
     c.add_argument("--format", choices=["png", "depthai"], default="png",
                    help="png frames, or DepthAI RecordVideo (video.avi + video.mcap)")
     c.set_defaults(func=_run("lipcap.hil_sim.record_cli", "main_record"))
@@ -332,18 +343,22 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         "oak:<id or IP>; the only command that looks for hardware). With --link, sends HELLO then "
         "COEFFS; --out writes one JSON line per frame. Statistics on stderr; Ctrl-C/SIGTERM stop "
         "cleanly (the display is told).")
-    p.add_argument("--source", type=source_input, required=True, help="sim:RECORDING, oak or oak:<device id or IP>")
-    p.add_argument("--calib", type=input_path, required=True)
-    p.add_argument("--model", type=input_path, required=True, help="lip shape model")
-    p.add_argument("--mapping", type=input_path, help="mapping onto the character (else lip coefficients are sent)")
+    p.add_argument("--source", type=source_input, required=True,
+                   help="sim:RECORDING, oak or oak:<device id or IP>")
+    p.add_argument("--calib", type=InputPath, required=True)
+    p.add_argument("--model", type=InputPath, required=True, help="lip shape model")
+    p.add_argument("--mapping", type=InputPath,
+                   help="mapping onto the character (else lip coefficients are sent)")
     p.add_argument("--link", help="serial URL or path for the display")
     p.add_argument("--baud", type=int, default=115200)
-    p.add_argument("--out", type=output_file, help="JSON lines per frame")
+    p.add_argument("--out", type=OutputFile, help="JSON lines per frame")
     p.add_argument("--seconds", type=float, help="stop after this long")
     p.add_argument("--fast", action="store_true", help="sim: as fast as possible instead of camera rate")
-    p.add_argument("--sim-fps", type=float, help="sim: play the recording at this rate (e.g. 60) instead of its own")
+    p.add_argument("--sim-fps", type=float,
+                   help="sim: play the recording at this rate (e.g. 60) instead of its own")
     p.add_argument("--loop", action="store_true", help="sim: start the recording over at its end (a soak)")
-    p.add_argument("--stats", type=output_file, help="write the run's figures (rates, stage and end-to-end times) as JSON here")
+    p.add_argument("--stats", type=OutputFile,
+                   help="write the run's figures (rates, stage and end-to-end times) as JSON here")
     p.add_argument("--contours", action="store_true", help='--out lines also hold the "contour" points')
     p.add_argument("--hold", type=float, default=0.5, help="seconds a pose is held when lips are lost")
     p.add_argument("--tracker", metavar="KEY=VALUE,…", help=TRACKER_HELP)
@@ -376,8 +391,8 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         "(input frame with its contour | the puppet); with a screen the window opens. Rates and "
         "latency are printed and written to DIR/summary.json.",
     )
-    p.add_argument("--out", type=output_dir, default="lipcap-demo", help="output folder (default ./lipcap-demo)")
-    p.add_argument("--recording", type=input_path, help="a recording folder instead of the bundled one")
+    p.add_argument("--out", type=OutputDir, default="lipcap-demo", help="output folder (default ./lipcap-demo)")
+    p.add_argument("--recording", type=InputPath, help="a recording folder instead of the bundled one")
     p.add_argument("--headless", action="store_true",
                    help="render headless and write the video even when a screen is available")
     p.set_defaults(func=_run("lipcap.demo", "main_demo"))

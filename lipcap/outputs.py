@@ -1,7 +1,7 @@
 """Inputs and outputs of the command line: checked before any work, written so nothing is lost.
 
 Every option or argument that names a file lipcap reads or writes is declared with one of the
-argparse types below (``type=input_path``, ``type=output_file`` …). Before a command runs,
+argparse types below (``type=InputPath``, ``type=OutputFile`` …). Before a command runs,
 :func:`check_paths` looks at all of them at once and refuses, with a message naming the
 option:
 
@@ -28,6 +28,9 @@ from lipcap.errors import ConfigError
 
 
 class _Role(str):
+    """A path given on the command line, typed by what the command does with it (the class is
+    the argparse ``type``, e.g. ``add_argument("--out", type=OutputFile)``)."""
+
     role = ""
 
 
@@ -44,7 +47,7 @@ class OutputFile(_Role):
 
 
 class OutputDir(_Role):
-    """A folder the command writes (created; replaced only when complete)."""
+    """A folder the command writes (replaced only when complete)."""
 
     role = "output folder"
 
@@ -61,32 +64,12 @@ class LogFile(_Role):
     role = "log file"
 
 
-def input_path(text: str) -> InputPath:
-    return InputPath(text)
-
-
-def output_file(text: str) -> OutputFile:
-    return OutputFile(text)
-
-
-def output_dir(text: str) -> OutputDir:
-    return OutputDir(text)
-
-
-def output_file_or_dir(text: str) -> OutputFileOrDir:
-    return OutputFileOrDir(text)
-
-
-def log_file(text: str) -> LogFile:
-    return LogFile(text)
-
-
 def source_input(text: str) -> str:
     """``--source``: ``sim:REC`` names an input folder; ``oak[:ID]`` does not."""
     return InputPath(text) if text.startswith("sim:") else text
 
 
-PATH_TYPES = (input_path, output_file, output_dir, output_file_or_dir, log_file, source_input)
+PATH_TYPES = (InputPath, OutputFile, OutputDir, OutputFileOrDir, LogFile, source_input)
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov")
 
 

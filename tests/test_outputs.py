@@ -14,7 +14,7 @@ import pytest
 
 from lipcap.cli import build_parser, main
 from lipcap.errors import LipcapError
-from lipcap.outputs import PATH_TYPES, VIDEO_SUFFIXES, atomic_dir, atomic_file, input_path, log_file
+from lipcap.outputs import PATH_TYPES, InputPath, LogFile, OutputDir, OutputFile, atomic_dir, atomic_file
 
 # Option names that always name a file or folder (inputs or outputs).
 PATH_OPTIONS = {"out", "report", "json", "log", "stats", "screenshot", "calib", "model", "mapping", "masks",
@@ -65,7 +65,7 @@ def _argv(cmd, parser, tmp: Path):
         if action.dest in ("command", "func") or action.nargs == 0:
             continue
         opt = action.option_strings[-1] if action.option_strings else None
-        if action.type is input_path:
+        if action.type is InputPath:
             value = tmp / f"in_{action.dest}"
             value.write_bytes(b"input " + action.dest.encode())
             value = str(value)
@@ -103,12 +103,12 @@ def _replace(argv, opt, value, new):
 
 
 def _output_actions(parser):
-    return [a for a in parser._actions if a.type in PATH_TYPES and a.type is not input_path
+    return [a for a in parser._actions if a.type in PATH_TYPES and a.type is not InputPath
             and a.dest != "source"]
 
 
 def _input_actions(parser):
-    return [a for a in parser._actions if a.type is input_path]
+    return [a for a in parser._actions if a.type is InputPath]
 
 
 CASES = [(cmd, parser, out.dest, inp.dest) for cmd, parser in COMMANDS
@@ -158,11 +158,11 @@ def test_an_output_in_a_missing_folder_or_of_the_wrong_kind_is_refused(cmd, pars
         return err
 
     assert "does not exist" in run(str(tmp_path / "missing" / "x.mp4"))
-    wants_file = out.type is log_file or out.type.__name__ == "output_file"
+    wants_file = out.type in (LogFile, OutputFile)
     if wants_file:
         (tmp_path / "a_folder").mkdir(exist_ok=True)
         assert "is a folder" in run(str(tmp_path / "a_folder"))
-    elif out.type.__name__ == "output_dir":
+    elif out.type is OutputDir:
         (tmp_path / "a_file").write_text("mine")
         assert "not a folder" in run(str(tmp_path / "a_file"))
 
