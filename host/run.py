@@ -91,6 +91,12 @@ def main_run(args: argparse.Namespace) -> int:
     if mapping is not None and mapping.n_lip != model.n_components:
         raise ConfigError(f"{args.mapping} maps {mapping.n_lip} lip coefficients, {args.model} has "
                           f"{model.n_components}")
+    if mapping is not None and mapping.meta.get("lip_model") not in (None, model.identity()):
+        # Same size is not the same model: its coefficients would mean other mouth shapes.
+        raise ConfigError(f"{args.mapping} was fitted to another lip model ({mapping.meta['lip_model']}, not "
+                          f"{args.model}'s {model.identity()}); re-run 'lipcap calibrate mapping' with this model "
+                          f"(mapping files from lipcap before its identities became machine-independent name "
+                          f"models by an older identity, and need the same)")
     extractor = Extractor(calib, n_points=model.n_points, adapt_lighting=not args.fixed_thresholds)
     if extractor.lighting is None and not args.fixed_thresholds:
         print(f"lipcap run: {args.calib} has no lighting reference (written before lighting adaptation); "

@@ -167,6 +167,14 @@ def test_run_command_offline(tmp_path, capsys):
     assert "done: 120 frames" in err and "lips in 120" in err
     assert main(["run", "--source", "usb", "--calib", str(d / "calib.json"), "--model",
                  str(d / "lip_model.npz")]) == 2
+    capsys.readouterr()
+    # A mapping fitted to another lip model of the same size is refused, not used without a word.
+    mapping = json.loads((d / "mapping.json").read_text())
+    mapping["lip_model"] = "0123456789abcdef"
+    (tmp_path / "other.json").write_text(json.dumps(mapping))
+    assert main(["run", "--source", f"sim:{bundled_recording()}", "--calib", str(d / "calib.json"),
+                 "--model", str(d / "lip_model.npz"), "--mapping", str(tmp_path / "other.json"), "--fast"]) == 2
+    assert "fitted to another lip model" in capsys.readouterr().err
 
 
 def test_tracker_help_names_every_setting():
