@@ -265,8 +265,6 @@ INPUT_COMMANDS = [(cmd, parser) for cmd, parser in COMMANDS if _input_actions(pa
 def test_unusable_inputs_give_one_line_and_no_traceback(cmd, parser, kind, tmp_path, capsys):
     """Every input of the command is missing, an empty folder, a 0-byte file or junk bytes: the
     command says so in one line (exit 2), writes nothing and changes nothing."""
-    if cmd in (("bench", "e2e"),):
-        pytest.skip("bench e2e starts the whole chain before it reads --models")
     argv, paths = _argv(cmd, parser, tmp_path)
     for action in _input_actions(parser):
         if action.dest in paths:
