@@ -10,7 +10,7 @@ import os
 import sys
 from typing import Callable, Sequence
 
-from . import __version__
+from . import __version__, argtypes
 from .errors import LipcapError
 from .outputs import InputPath, LogFile, OutputDir, OutputFile, OutputFileOrDir, check_paths, source_input
 
@@ -37,13 +37,13 @@ def _add_extract(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--calib", type=InputPath, required=True,
                    help="calibration JSON from 'lipcap calibrate thresholds'")
     p.add_argument("--out", type=OutputFile, required=True, help="output JSON-lines file")
-    p.add_argument("--points", type=int, default=200, help="contour points N (even, default 200)")
+    p.add_argument("--points", type=argtypes.count, default=200, help="contour points N (even, default 200)")
     p.add_argument("--model", type=InputPath,
                    help='lip shape model: adds "coefficients" (in SDs): filtered over time, '
                    'with "state" tracking/held/lost, unless --independent')
     p.add_argument("--independent", action="store_true",
                    help="treat every image on its own (no tracking over time); for unrelated stills")
-    p.add_argument("--fps", type=float,
+    p.add_argument("--fps", type=argtypes.rate,
                    help="frame rate of a folder of images (default: the recording's or video's own, else 30)")
     p.add_argument("--fixed-thresholds", action="store_true", help="do not adapt the thresholds to lighting")
     p.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP)
@@ -65,7 +65,7 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--masks", type=InputPath, required=True,
                    help="folder of binary PNG masks with the frames' file stems (white = lip)")
     t.add_argument("--out", type=OutputFile, required=True, help="calibration JSON to write")
-    t.add_argument("--margin", type=int, default=16, help="ROI margin around the masks' union, px")
+    t.add_argument("--margin", type=argtypes.pixels, default=16, help="ROI margin around the masks' union, px")
     t.add_argument("--report", type=OutputFile, help="optional PNG: frames with true and calibrated masks")
     t.set_defaults(func=_run("lipcap.calibration.thresholds_cli", "main_thresholds"))
     s = csub.add_parser(
@@ -78,10 +78,10 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     s.add_argument("frames", type=InputPath, help="folder of images or a video")
     s.add_argument("--calib", type=InputPath, required=True, help="threshold calibration JSON")
     s.add_argument("--out", type=OutputFile, required=True, help="model file to write (.npz)")
-    s.add_argument("--components", type=int, help="components kept (default: enough for --variance)")
-    s.add_argument("--variance", type=float, default=0.95,
+    s.add_argument("--components", type=argtypes.count, help="components kept (default: enough for --variance)")
+    s.add_argument("--variance", type=argtypes.fraction, default=0.95,
                    help="cumulative explained variance to reach when --components is not given")
-    s.add_argument("--points", type=int, default=200, help="contour points N (default 200)")
+    s.add_argument("--points", type=argtypes.count, default=200, help="contour points N (default 200)")
     s.add_argument("--normalisation", choices=["corners", "roi-centre"], default="corners",
                    help="subtract the mouth corners' midpoint (default: rig slip does not count as "
                    "shape) or the ROI centre")
@@ -101,7 +101,7 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
                    "(a key may repeat for several frames)")
     m.add_argument("--recording", type=InputPath, help="folder or video that integer FRAMEs index into")
     m.add_argument("--character", type=InputPath, help="character file (default: the bundled dog)")
-    m.add_argument("--character-components", type=int,
+    m.add_argument("--character-components", type=argtypes.count,
                    help="character components n_cg driven (default 2, as in the paper)")
     m.add_argument("--x", help="exchange matrix X: 'paper' (= -1,0,0;0,-1,0) or rows "
                    "'1,0,0;0,1,0'; default: the paper's pattern with signs chosen from the data")
@@ -117,11 +117,11 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
         "the true outer contour of each frame (truth.jsonl) and lip masks (masks/).",
     )
     p.add_argument("--out", type=OutputDir, required=True, help="output folder")
-    p.add_argument("--frames", type=int, default=120, help="number of frames (default 120)")
+    p.add_argument("--frames", type=argtypes.count, default=120, help="number of frames (default 120)")
     p.add_argument("--lips", choices=["natural", "blue"], default="natural")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=argtypes.seed, default=0)
     p.add_argument("--size", default="320x240", help="frame size WxH (default 320x240)")
-    p.add_argument("--fps", type=float, default=15.0)
+    p.add_argument("--fps", type=argtypes.rate, default=15.0)
     p.add_argument("--format", choices=["png", "jpg"], default="png", help="frame file format")
     p.set_defaults(func=_run("lipcap.hil_sim.synth_cli", "main_synth"))
 
@@ -136,8 +136,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         description="Time HSI threshold → labelling → contour on synthetic 320x240 ROI frames, "
         "on one core, beside a straightforward NumPy reference run in the same process.",
     )
-    e.add_argument("--frames", type=int, default=200, help="distinct frames (default 200)")
-    e.add_argument("--repeat", type=int, default=3, help="passes over the frames (default 3)")
+    e.add_argument("--frames", type=argtypes.count, default=200, help="distinct frames (default 200)")
+    e.add_argument("--repeat", type=argtypes.count, default=3, help="passes over the frames (default 3)")
     e.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     e.set_defaults(func=_run("lipcap.host.bench", "main_bench_extract"))
     a = bsub.add_parser(
@@ -146,8 +146,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         description="Calibrate on frames of one synthetic sequence, score the contour error on "
         "frames of another (same subject), for natural and blue lips.",
     )
-    a.add_argument("--frames", type=int, default=100, help="test frames per lip type (default 100)")
-    a.add_argument("--calib-frames", type=int, default=15, help="calibration frames (default 15)")
+    a.add_argument("--frames", type=argtypes.count, default=100, help="test frames per lip type (default 100)")
+    a.add_argument("--calib-frames", type=argtypes.count, default=15, help="calibration frames (default 15)")
     a.add_argument("--lips", nargs="+", choices=["natural", "blue"], default=["natural", "blue"])
     a.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     a.set_defaults(func=_run("lipcap.host.bench", "main_bench_accuracy"))
@@ -157,28 +157,28 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         "15 fps speaking sequence (R² of the true jaw opening from the coefficients, per frame and "
         "tracked), (2) a step of --step SD with noise (frames to 50 %% and 90 %%), (3) a still mouth "
         "with the same noise (output SD / input SD), at each --fps.")
-    tr.add_argument("--frames", type=int, default=150, help="frames of the speaking sequence (default 150)")
-    tr.add_argument("--fps", type=float, nargs="+", default=[15.0, 30.0, 60.0],
+    tr.add_argument("--frames", type=argtypes.count, default=150, help="frames of the speaking sequence (default 150)")
+    tr.add_argument("--fps", type=argtypes.rate, nargs="+", default=[15.0, 30.0, 60.0],
                     help="camera rates (default 15 30 60)")
-    tr.add_argument("--step", type=float, default=3.0, help="step size, SD (default 3: closed to wide open)")
-    tr.add_argument("--noise", type=float, default=0.05, help="per-frame noise, SD (default 0.05)")
+    tr.add_argument("--step", type=argtypes.positive, default=3.0, help="step size, SD (default 3: closed to wide open)")
+    tr.add_argument("--noise", type=argtypes.non_negative, default=0.05, help="per-frame noise, SD (default 0.05)")
     tr.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     tr.set_defaults(func=_run("lipcap.host.bench_tracker", "main_bench_tracker"))
     k = bsub.add_parser("link", help="serial codec throughput and message rates per baud rate",
                         description="Encode and decode COEFFS messages; print throughput, bytes per "
                         "frame and the highest message rate that fits 115200 and 921600 baud.")
-    k.add_argument("--messages", type=int, default=20000)
+    k.add_argument("--messages", type=argtypes.count, default=20000)
     k.set_defaults(func=_run("lipcap.host.bench", "main_bench_link"))
     g = bsub.add_parser("display", help="puppet frames per second headless, and message-to-frame latency",
                         description="Render the dog headless (EGL) at 640x480 and 1280x720 with readback; "
                         "then stream COEFFS over a pty pair and time arrival → frame read back.")
-    g.add_argument("--frames", type=int, default=300)
-    g.add_argument("--messages", type=int, default=90)
+    g.add_argument("--frames", type=argtypes.count, default=300)
+    g.add_argument("--messages", type=argtypes.count, default=90)
     g.set_defaults(func=_run("lipcap.puppet.bench", "main_bench_display"))
     m = bsub.add_parser("sim", help="the simulated device's throughput and added latency",
                         description="Replay generated 640x400 frames through the DepthAI graph "
                         "(ImageManip on the host) to a 320x240 ROI; print frames/s and latency.")
-    m.add_argument("--frames", type=int, default=200)
+    m.add_argument("--frames", type=argtypes.count, default=200)
     m.set_defaults(func=_run("lipcap.hil_sim.bench", "main_bench_sim"))
     e2 = bsub.add_parser(
         "e2e", help="whole chain at 60 Hz: capture→pixels latency, CPU per frame, RSS over a soak",
@@ -186,11 +186,11 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         "over a pty serial link to lipcap display (headless, drawing each pose on arrival). Prints "
         "capture→pixels p50/p99, CPU time per camera frame and RSS at the start and end of the run for "
         "both processes. Targets: p99 <= 20 ms at 115200 baud; RSS growth <= 5 MB over --seconds 600.")
-    e2.add_argument("--seconds", type=float, default=60.0, help="length of the run (default 60; the soak: 600)")
-    e2.add_argument("--rate", type=float, default=60.0, help="camera rate, Hz (default 60)")
-    e2.add_argument("--baud", type=int, default=115200)
+    e2.add_argument("--seconds", type=argtypes.seconds, default=60.0, help="length of the run (default 60; the soak: 600)")
+    e2.add_argument("--rate", type=argtypes.rate, default=60.0, help="camera rate, Hz (default 60)")
+    e2.add_argument("--baud", type=argtypes.baud, default=115200)
     e2.add_argument("--size", default="320x240", help="display size WxH (default 320x240)")
-    e2.add_argument("--warmup", type=float, default=5.0, help="seconds left out at the start (default 5)")
+    e2.add_argument("--warmup", type=argtypes.delay, default=5.0, help="seconds left out at the start (default 5)")
     e2.add_argument("--models", type=InputPath,
                     help="folder with calib.json, lip_model.npz, mapping.json (default: "
                     "calibrated on the bundled recording first)")
@@ -214,7 +214,7 @@ def _add_footage(sub: argparse._SubParsersAction) -> None:
                         "and run the whole clip, writing overlays into DIR.")
     e.add_argument("--out", type=OutputDir, default="lipcap-footage",
                    help="output folder (default ./lipcap-footage)")
-    e.add_argument("--margin", type=int, default=16, help="ROI margin around the masks, px")
+    e.add_argument("--margin", type=argtypes.pixels, default=16, help="ROI margin around the masks, px")
     e.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP)
     e.add_argument("--cache", help="cache folder (default $LIPCAP_CACHE or ~/.cache/lipcap)")
     e.set_defaults(func=_run("lipcap.hil_sim.footage_cli", "main_evaluate"))
@@ -228,9 +228,9 @@ def _add_link(sub: argparse._SubParsersAction) -> None:
                         description="Open a pty pair paced at the baud rate, stream COEFFS at the rate, "
                         "and report frames sent/received/lost, CRC errors, one-way latency p50/p99 and "
                         "bytes on the wire per frame.")
-    t.add_argument("--baud", type=int, default=115200)
-    t.add_argument("--rate", type=float, default=60.0, help="messages per second (default 60)")
-    t.add_argument("--seconds", type=float, default=3.0)
+    t.add_argument("--baud", type=argtypes.baud, default=115200)
+    t.add_argument("--rate", type=argtypes.rate, default=60.0, help="messages per second (default 60)")
+    t.add_argument("--seconds", type=argtypes.seconds, default=3.0)
     t.set_defaults(func=_run("lipcap.link.cli", "main_selftest"))
     e = lsub.add_parser("encode", help="JSON lines (lipcap extract/run output) → wire bytes",
                         description="One COEFFS message per line (the line's \"character\" vector, or "
@@ -255,21 +255,21 @@ def _add_puppet(sub: argparse._SubParsersAction) -> None:
         "--headless renders offscreen and writes frames to --out (a folder or an .mp4).")
     d.add_argument("--link", required=True,
                    help="serial URL or path: /dev/ttyUSB0, a pty, socket://127.0.0.1:PORT")
-    d.add_argument("--baud", type=int, default=115200)
+    d.add_argument("--baud", type=argtypes.baud, default=115200)
     d.add_argument("--character", type=InputPath, help="character file (default: the bundled dog)")
     d.add_argument("--fullscreen", action="store_true")
     d.add_argument("--headless", action="store_true", help="render offscreen (EGL), no window")
     d.add_argument("--out", type=OutputFileOrDir, help="with --headless: a folder for PNG frames, or FILE.mp4")
     d.add_argument("--size", default="640x480", help="window or frame size WxH (default 640x480)")
-    d.add_argument("--fps", type=float, default=30.0, help="frames per second drawn (default 30)")
-    d.add_argument("--hold", type=float, default=0.5,
+    d.add_argument("--fps", type=argtypes.rate, default=30.0, help="frames per second drawn (default 30)")
+    d.add_argument("--hold", type=argtypes.delay, default=0.5,
                    help="seconds the last pose is held when the link falls silent or lips are lost (default 0.5)")
-    d.add_argument("--ease", type=float, default=0.25,
+    d.add_argument("--ease", type=argtypes.delay, default=0.25,
                    help="time constant of the ease back to the neutral pose, seconds (default 0.25)")
     d.add_argument("--pace", choices=["fixed", "message"], default="fixed",
                    help="headless: 'fixed' draws at --fps (for a video); 'message' also draws the moment "
                         "a pose arrives (lowest latency)")
-    d.add_argument("--seconds", type=float, help="stop after this long (default: run until stopped)")
+    d.add_argument("--seconds", type=argtypes.seconds, help="stop after this long (default: run until stopped)")
     d.add_argument("--screenshot", type=OutputFile, help="windowed: save the 10th frame as a PNG (for checks)")
     d.add_argument("--log", type=LogFile,
                    help="with --headless: one JSON line per drawn frame (seq shown, state, pose, "
@@ -285,10 +285,10 @@ def _add_puppet(sub: argparse._SubParsersAction) -> None:
                    help="JSON lines with \"character\" (lipcap run --out, e.g. lipcap-demo/live/run.jsonl)")
     r.add_argument("--out", type=OutputFileOrDir, required=True, help="FILE.mp4 or a folder")
     r.add_argument("--size", default="640x480")
-    r.add_argument("--fps", type=float, default=15.0, help="frames per second of the output (default 15)")
+    r.add_argument("--fps", type=argtypes.rate, default=15.0, help="frames per second of the output (default 15)")
     r.add_argument("--character", type=InputPath, help="character file (default: the bundled dog)")
     r.add_argument("--no-status", action="store_true", help="leave out the status line")
-    r.add_argument("--max-frames", type=int, default=216000,
+    r.add_argument("--max-frames", type=argtypes.count, default=216000,
                    help="refuse to render more frames than this (default 216000: an hour at 60 fps)")
     r.set_defaults(func=_run("lipcap.puppet.render_cli", "main_render"))
     c = sub.add_parser("character", help="the puppet character", description="The puppet character.")
@@ -316,10 +316,10 @@ def _add_device(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--config", type=InputPath, help="pipeline configuration JSON (default: no crop)")
     r.add_argument("--out", type=OutputDir, required=True)
     r.add_argument("--timing", choices=["fast", "recorded"], default="fast")
-    r.add_argument("--drop-every", type=int, default=0, help="fault: drop every k-th frame")
-    r.add_argument("--duplicate-every", type=int, default=0, help="fault: send every k-th frame twice")
-    r.add_argument("--jitter-ms", type=float, default=0.0, help="fault: timestamp jitter, ± ms")
-    r.add_argument("--light-sweep", type=float, default=0.0, help="fault: projector light sweep amplitude")
+    r.add_argument("--drop-every", type=argtypes.every, default=0, help="fault: drop every k-th frame")
+    r.add_argument("--duplicate-every", type=argtypes.every, default=0, help="fault: send every k-th frame twice")
+    r.add_argument("--jitter-ms", type=argtypes.non_negative, default=0.0, help="fault: timestamp jitter, ± ms")
+    r.add_argument("--light-sweep", type=argtypes.strength, default=0.0, help="fault: projector light sweep amplitude")
     r.set_defaults(func=_run("lipcap.hil_sim.replay_cli", "main_replay"))
     c = sub.add_parser(
         "record", help="write a recording from the simulated device or an OAK",
@@ -328,7 +328,7 @@ def _add_device(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--source", type=source_input, required=True,
                    help="sim:RECORDING, oak, or oak:<device id or IP>")
     c.add_argument("--out", type=OutputDir, required=True)
-    c.add_argument("--seconds", type=float, help="stop after this long (sim: paced like a camera)")
+    c.add_argument("--seconds", type=argtypes.seconds, help="stop after this long (sim: paced like a camera)")
     c.add_argument("--config", type=InputPath,
                    help="oak: pipeline configuration JSON for the sensor size and fps")
     c.add_argument("--format", choices=["png", "depthai"], default="png",
@@ -350,33 +350,33 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mapping", type=InputPath,
                    help="mapping onto the character (else lip coefficients are sent)")
     p.add_argument("--link", help="serial URL or path for the display")
-    p.add_argument("--baud", type=int, default=115200)
+    p.add_argument("--baud", type=argtypes.baud, default=115200)
     p.add_argument("--out", type=OutputFile, help="JSON lines per frame")
-    p.add_argument("--seconds", type=float, help="stop after this long")
+    p.add_argument("--seconds", type=argtypes.seconds, help="stop after this long")
     p.add_argument("--fast", action="store_true", help="sim: as fast as possible instead of camera rate")
-    p.add_argument("--sim-fps", type=float,
+    p.add_argument("--sim-fps", type=argtypes.rate,
                    help="sim: play the recording at this rate (e.g. 60) instead of its own")
     p.add_argument("--loop", action="store_true", help="sim: start the recording over at its end (a soak)")
     p.add_argument("--stats", type=OutputFile,
                    help="write the run's figures (rates, stage and end-to-end times) as JSON here")
     p.add_argument("--contours", action="store_true", help='--out lines also hold the "contour" points')
-    p.add_argument("--hold", type=float, default=0.5, help="seconds a pose is held when lips are lost")
+    p.add_argument("--hold", type=argtypes.delay, default=0.5, help="seconds a pose is held when lips are lost")
     p.add_argument("--tracker", metavar="KEY=VALUE,…", help=TRACKER_HELP)
-    p.add_argument("--report-every", type=float, default=2.0, help="seconds between statistics lines")
+    p.add_argument("--report-every", type=argtypes.seconds, default=2.0, help="seconds between statistics lines")
     p.add_argument("--fixed-thresholds", action="store_true",
                    help="do not adapt the colour thresholds to lighting changes (see lipcap/host/lighting.py)")
     p.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP + " (sim: sources)")
     f = p.add_argument_group("faults injected by the simulated device (sim: sources)")
-    f.add_argument("--drop-every", type=int, default=0, help="drop every k-th frame")
-    f.add_argument("--light-sweep", type=float, default=0.0,
+    f.add_argument("--drop-every", type=argtypes.every, default=0, help="drop every k-th frame")
+    f.add_argument("--light-sweep", type=argtypes.strength, default=0.0,
                    help="projector light sweep amplitude (gain 1 ± A, with a warm/cool swing)")
-    f.add_argument("--light-period", type=float, default=4.0, help="sweep period, seconds (default 4)")
-    f.add_argument("--light-cycles", type=float, default=0.0,
+    f.add_argument("--light-period", type=argtypes.seconds, default=4.0, help="sweep period, seconds (default 4)")
+    f.add_argument("--light-cycles", type=argtypes.non_negative, default=0.0,
                    help="sweep periods, then steady light (default 0: the whole run)")
-    f.add_argument("--stall-at", type=int, default=-1, help="stall before this frame …")
-    f.add_argument("--stall-s", type=float, default=0.0, help="… for this many seconds")
-    f.add_argument("--disconnect-at", type=int, default=-1, help="device drops off at this frame …")
-    f.add_argument("--reconnect-after", type=float, default=0.0, help="… and is back after this long")
+    f.add_argument("--stall-at", type=argtypes.frame_index, default=-1, help="stall before this frame …")
+    f.add_argument("--stall-s", type=argtypes.delay, default=0.0, help="… for this many seconds")
+    f.add_argument("--disconnect-at", type=argtypes.frame_index, default=-1, help="device drops off at this frame …")
+    f.add_argument("--reconnect-after", type=argtypes.delay, default=0.0, help="… and is back after this long")
     p.set_defaults(func=_run("lipcap.host.run", "main_run"))
 
 
@@ -425,7 +425,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse's own exit (a bad option: 2, --help: 0), returned like ours
+        return int(exc.code or 0)
     debug = args.debug or os.environ.get("LIPCAP_DEBUG") == "1"
     try:
         check_paths(parser, args)  # before any work: outputs that would destroy an input, missing folders

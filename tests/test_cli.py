@@ -22,9 +22,7 @@ COMMANDS = [[], ["demo"], ["extract"], ["calibrate"], ["calibrate", "thresholds"
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "lipcap")
 def test_help_on_every_command(cmd, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(cmd + ["--help"])
-    assert exc.value.code == 0
+    assert main(cmd + ["--help"]) == 0
     assert "usage: lipcap" in capsys.readouterr().out
 
 

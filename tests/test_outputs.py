@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from lipcap import argtypes
 from lipcap.cli import build_parser, main
 from lipcap.errors import LipcapError
 from lipcap.outputs import PATH_TYPES, InputPath, LogFile, OutputDir, OutputFile, atomic_dir, atomic_file
@@ -37,7 +38,7 @@ def _is_path_option(action, parser_name):
     if action.dest not in PATH_OPTIONS:
         return False
     # bench --frames and synth --frames are counts, not folders.
-    return not (action.dest == "frames" and action.type is int)
+    return not (action.dest == "frames" and action.type in argtypes.NUMBER_TYPES)
 
 
 @pytest.mark.parametrize("cmd,parser", COMMANDS, ids=[" ".join(c) for c, _ in COMMANDS])
@@ -80,7 +81,7 @@ def _argv(cmd, parser, tmp: Path):
                 value = str(tmp / f"out_{action.dest}{suffix}")
         elif action.choices:
             value = list(action.choices)[0]
-        elif action.type in (int, float):
+        elif action.type in argtypes.NUMBER_TYPES:
             value = "1"
         else:
             value = "x=1"
