@@ -194,6 +194,13 @@ class Extractor:
         so the lighting estimate is smoothed over consecutive frames; ``roi``: a followed
         ROI instead of the calibration's."""
         lighting = self.lighting
+        size = (image.shape[1], image.shape[0]) if getattr(image, "ndim", 0) >= 2 else None
+        if not roi_applied and size is not None and size != tuple(self.calib.frame_size):
+            # The ROI is in the calibration's frame coordinates: in a frame of another size it
+            # would cut the wrong place (or fit by chance) without a word.
+            raise InputArrayError(f"the frame is {size[0]}x{size[1]}, the calibration was made on "
+                                  f"{self.calib.frame_size[0]}x{self.calib.frame_size[1]} frames: "
+                                  "recalibrate for this camera size")
         res = extract_contour(image, self.calib, self.n_points, self.subpixel, roi_applied,
                               masker=self._lut, timings=timings, roi=roi,
                               adjust=None if lighting is None else (lambda crop: lighting(crop, t)))

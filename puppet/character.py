@@ -142,6 +142,15 @@ class Character:
               and (arr["triangles"].size == 0 or arr["triangles"].max() < v))
         if not ok:
             raise FileFormatError(f"{path}: array shapes are inconsistent (damaged file)")
+        # Checked like a lip model: the display would otherwise draw garbage from a damaged file.
+        if arr["triangles"].size == 0 or arr["triangles"].min() < 0:
+            raise FileFormatError(f"{path}: the mesh has no triangles or negative vertex indices (damaged file)")
+        floats = [n for n in names if n != "triangles"]
+        bad = [n for n in floats if not np.isfinite(arr[n]).all()]
+        if bad:
+            raise FileFormatError(f"{path}: non-finite values in {', '.join(bad)} (damaged file)")
+        if (arr["std"] <= 0).any():
+            raise FileFormatError(f"{path}: a component with zero or negative deviation (damaged file)")
         meta = {kk: vv for kk, vv in header.items()
                 if kk not in ("format", "version", "name", "key_names", "neutral", "units")}
         return cls(header.get("name", path.stem), arr["triangles"], arr["colours"],

@@ -94,3 +94,23 @@ def test_bad_files(tmp_path):
     (tmp_path / "junk.npz").write_bytes(b"PK\x03\x04junk")
     with pytest.raises(FileFormatError, match="not a readable"):
         Character.load(tmp_path / "junk.npz")
+
+
+@pytest.mark.parametrize("damage,message", [
+    (lambda a: a["keys"].__setitem__((0, 0, 0), np.nan), "non-finite values in keys"),
+    (lambda a: a["mean"].__setitem__(3, np.inf), "non-finite values in mean"),
+    (lambda a: a["triangles"].__setitem__((0, 0), -1), "negative vertex indices"),
+    (lambda a: a["std"].__setitem__(0, 0.0), "zero or negative deviation"),
+])
+def test_a_damaged_character_is_refused(dog, tmp_path, damage, message):
+    """NaN vertices, a negative triangle index or a zero SD would draw garbage: refused on load."""
+    import json
+
+    with np.load(default_character_path()) as z:
+        arrays = {k: np.array(z[k]) for k in z.files}
+    damage(arrays)
+    path = tmp_path / "damaged.npz"
+    np.savez(path, **arrays)
+    assert json.loads(bytes(arrays["header"]).decode())["format"] == "lipcap.character"
+    with pytest.raises(FileFormatError, match=message):
+        Character.load(path)

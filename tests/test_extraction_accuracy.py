@@ -66,3 +66,17 @@ def test_lips_reaching_the_roi_edge_are_flagged(calibrated):
     moved = np.roll(f.image, -shift, axis=0)
     res = ex(moved)
     assert res.found and res.at_roi_edge
+
+
+def test_a_frame_of_another_size_than_the_calibration_is_refused(calibrated):
+    """The ROI is in the calibration's frame coordinates: a larger frame would be cut at the wrong
+    place without a word (the ROI still fits), so the extractor says what is wrong."""
+    from lipcap.errors import InputArrayError
+
+    lips, result = calibrated
+    f = next(generate_sequence(1, seed=306, lips=lips, subject=SUBJECT))
+    bigger = np.pad(f.image, ((40, 0), (0, 80), (0, 0)), mode="edge")
+    ex = Extractor(result.calibration)
+    with pytest.raises(InputArrayError, match="recalibrate for this camera size"):
+        ex(bigger)
+    assert ex(f.image).found  # the calibrated size works as before
