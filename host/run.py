@@ -146,6 +146,8 @@ def main_run(args: argparse.Namespace) -> int:
         while not stop.is_set():
             if args.seconds and time.monotonic() - t_start >= args.seconds:
                 break
+            if sender is not None:
+                sender.check_not_taken()  # another program holds the port: end, say who
             t0 = time.perf_counter()
             frame = source.get(timeout=0.5)
             if frame is None:  # a stalled device: the display shows "no signal" after 0.5 s
@@ -181,7 +183,8 @@ def main_run(args: argparse.Namespace) -> int:
                     sender.send(status(seq_out % 65536, ts_us, STATUS_NO_LIPS))
                 seq_out += 1
             t6 = time.perf_counter()
-            e2e.add((time.monotonic() - frame.timestamp_s) * 1e3)
+            if sender is None or sender.connected.is_set():  # no capture→sent over a link that is not up
+                e2e.add((time.monotonic() - frame.timestamp_s) * 1e3)
             # The crop and colour conversion ran in the device graph (ImageManip): "get" waits for it.
             stages.add("get", t1 - t0)
             for name in ("lighting", "threshold", "regions", "contour"):

@@ -12,12 +12,17 @@ to an ``on_event(kind, detail)`` callback and to the ``lipcap.link`` logger.
 from __future__ import annotations
 
 import collections
+import errno
 import logging
+import os
 import threading
 import time
+from pathlib import Path
 from typing import Callable
 
 import serial
+
+from lipcap.errors import LipcapError
 
 from .codec import COEFFS, Decoder, Message, encode
 
@@ -27,11 +32,60 @@ DEFAULT_BAUD = 115200
 EventCallback = Callable[[str, str], None]
 
 
+class LinkError(LipcapError):
+    """A link that cannot work as given (an unknown URL scheme, a file, a port another program holds)."""
+
+
+def check_link_url(url: str) -> None:
+    """Refuse at once a link that can never work; a device path that does not exist yet is fine
+    (an unplugged USB adapter appears when it is plugged in, and the link waits for it).
+
+    Raises
+    ------
+    LinkError
+        For an unknown ``scheme://``, a folder, or a regular file.
+    """
+    if "://" in url:
+        try:
+            serial.serial_for_url(url, do_not_open=True)
+        except (ValueError, serial.SerialException) as exc:
+            raise LinkError(f"link {url}: {exc} (use a device path such as /dev/ttyUSB0, loop:// or "
+                            f"socket://HOST:PORT)") from None
+        return
+    path = Path(url)
+    if path.is_dir():
+        raise LinkError(f"link {url} is a folder, not a serial device")
+    if path.exists() and path.is_file():
+        raise LinkError(f"link {url} is a regular file, not a serial device (to replay a capture, use "
+                        f"'lipcap link decode')")
+
+
+def holders(device: str) -> list[str]:
+    """Processes that have ``device`` open, as ``"pid N (command)"`` (Linux /proc; others: none)."""
+    try:
+        target = os.path.realpath(device)
+    except OSError:
+        return []
+    found = []
+    for proc in Path("/proc").glob("[0-9]*"):
+        try:
+            if any(os.path.realpath(fd) == target for fd in (proc / "fd").iterdir()):
+                cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
+                found.append(f"pid {proc.name} ({cmd[:80]})")
+        except OSError:
+            continue
+    return found
+
+
 def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05,
               write_timeout: float | None = 0.5) -> serial.SerialBase:
-    """Open a serial port by URL or path (raises :class:`serial.SerialException` when it cannot)."""
+    """Open a serial port by URL or path (raises :class:`serial.SerialException` when it cannot).
+
+    A device path is locked (``flock``, pyserial's ``exclusive``): a second reader would split
+    the bytes with the first, each seeing half the frames."""
+    extra = {} if "://" in url else {"exclusive": True}
     return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout, write_timeout=write_timeout,
-                                 do_not_open=False)
+                                 do_not_open=False, **extra)
 
 
 class _Reconnecting:
@@ -39,6 +93,7 @@ class _Reconnecting:
 
     def __init__(self, url: str, baudrate: int, on_event: EventCallback | None,
                  backoff: tuple[float, float], name: str) -> None:
+        check_link_url(url)
         self.url, self.baudrate = url, baudrate
         self._on_event = on_event
         self._backoff = backoff
@@ -47,8 +102,18 @@ class _Reconnecting:
         self.lost = threading.Event()  # set on every loss, for callers that wait on it
         self.reconnects = 0  # connections after the first one
         self._ever_connected = False
+        # Set when the port is locked by another program (see :func:`open_port`); ``busy_detail``
+        # says who holds it. The link keeps trying: the other program may let go.
+        self.busy = threading.Event()
+        self.busy_detail = ""
         self.port: serial.SerialBase | None = None
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def check_not_taken(self) -> None:
+        """Raise :class:`LinkError` if the port has never opened because another program holds it
+        (for a program starting up: a second display on the same port should end, not wait)."""
+        if self.busy.is_set() and not self._ever_connected:
+            raise LinkError(self.busy_detail)
 
     def _event(self, kind: str, detail: str) -> None:
         log.info("%s %s: %s", self._thread.name, kind, detail)
@@ -82,6 +147,7 @@ class _Reconnecting:
                 if self._ever_connected:  # however many tries it took, even none failed
                     self.reconnects += 1
                 self._ever_connected = True
+                self.busy.clear()
                 self.connected.set()
                 self.lost.clear()
                 self._event("connected", self.url)
@@ -89,7 +155,14 @@ class _Reconnecting:
                 return True
             except (serial.SerialException, OSError, ValueError) as exc:
                 attempt += 1
-                self._event("retry", f"{self.url}: {exc}; next try in {delay:.2f} s")
+                if getattr(exc, "errno", None) in (errno.EAGAIN, errno.EWOULDBLOCK):
+                    who = ", ".join(holders(self.url)) or "another program"
+                    self.busy_detail = f"{self.url} is held by {who}: close it first (two readers split the bytes)"
+                    if not self.busy.is_set():
+                        self.busy.set()
+                        self._event("busy", self.busy_detail)
+                else:
+                    self._event("retry", f"{self.url}: {exc}; next try in {delay:.2f} s")
                 self._stop.wait(delay)
                 delay = min(delay * 2, self._backoff[1])
         return False
@@ -143,6 +216,11 @@ class Sender(_Reconnecting):
                     self.replaced += 1
                 self._pose = (msg, frame)
             else:
+                if self._pose is not None and msg.type_name == "STATUS":
+                    # A STATUS follows the poses sent before it ("shutting down" after the last
+                    # pose, not before it); HELLO may overtake them.
+                    self._control.append(self._pose)
+                    self._pose = None
                 self._control.append((msg, frame))
             self.idle.clear()
             self._cond.notify()

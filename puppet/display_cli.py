@@ -51,6 +51,7 @@ class LiveState:
     def step(self, now: float):
         """Apply every waiting message, advance the pose to ``now``; returns (pose, latest arrival ns).
         ``capture_us`` is then the newest COEFFS capture timestamp applied (None if none)."""
+        self.receiver.check_not_taken()  # another display holds the port: end, do not split its bytes
         latest = None
         self.capture_us = None
         self.arrived.clear()

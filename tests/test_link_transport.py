@@ -8,8 +8,8 @@ import time
 import pytest
 import serial
 
-from lipcap.link.codec import COEFFS, HELLO, coeffs, hello
-from lipcap.link.transport import Receiver, Sender, open_port
+from lipcap.link.codec import COEFFS, HELLO, STATUS, STATUS_SHUTDOWN, coeffs, hello, status
+from lipcap.link.transport import LinkError, Receiver, Sender, open_port
 from lipcap.link.virtual_pair import VirtualSerialPair
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs POSIX ptys")
@@ -195,3 +195,56 @@ def test_unopenable_url_is_reported_not_raised():
     assert events and events[0][0] == "retry" and "ttyUSB9" in events[0][1]
     with pytest.raises(serial.SerialException):
         open_port("/nonexistent/ttyUSB9")
+
+
+def test_a_link_that_can_never_work_fails_at_once(tmp_path):
+    """An unknown scheme, a folder or a regular file is refused when the link is made; a device
+    that is not there yet (an unplugged adapter) is waited for, as before."""
+    (tmp_path / "capture.bin").write_bytes(b"\x00" * 10)
+    for url, message in (("foo://bar", "foo"), (str(tmp_path), "folder"),
+                         (str(tmp_path / "capture.bin"), "regular file")):
+        with pytest.raises(LinkError, match=message):
+            Sender(url)
+        with pytest.raises(LinkError, match=message):
+            Receiver(url, lambda m, t: None)
+    waiting = Receiver(str(tmp_path / "ttyUSB9"), lambda m, t: None, backoff=(0.01, 0.05)).start()
+    try:
+        assert not waiting.connected.wait(0.2)  # still trying: it may be plugged in
+        waiting.check_not_taken()  # not busy: nothing to refuse
+    finally:
+        waiting.stop()
+
+
+def test_a_second_reader_of_a_port_is_refused_and_told_who_holds_it():
+    with VirtualSerialPair(115200) as pair:
+        first = Receiver(pair.b_path, lambda m, t: None).start()
+        assert first.connected.wait(5)
+        second = Receiver(pair.b_path, lambda m, t: None, backoff=(0.01, 0.05)).start()
+        try:
+            assert second.busy.wait(5) and not second.connected.is_set()
+            with pytest.raises(LinkError, match="is held by .*pid"):
+                second.check_not_taken()
+        finally:
+            second.stop()
+            first.stop()
+
+
+def test_shutdown_status_goes_after_the_pose_sent_before_it():
+    """On Ctrl-C the run sends its last pose and then STATUS shutdown: the display must see them
+    in that order and end in "shutting down". Both are queued while the cable is out, so the
+    order on the wire is the queue's, not a race with the writer thread."""
+    got = queue.Queue()
+    with VirtualSerialPair(115200) as pair:
+        pair.unplug()
+        tx = Sender(pair.a_path, backoff=(0.01, 0.05)).start()
+        tx.send(coeffs(7, 0, [0.5, -0.2]))
+        tx.send(status(8, 0, STATUS_SHUTDOWN))
+        pair.replug()
+        rx = Receiver(pair.b_path, lambda m, t: got.put(m)).start()
+        try:
+            assert tx.flush(5)
+            msgs = _drain(got, 2, 5.0)
+        finally:
+            tx.stop()
+            rx.stop()
+    assert [(m.type, m.seq) for m in msgs] == [(COEFFS, 7), (STATUS, 8)]

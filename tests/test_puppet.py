@@ -312,3 +312,33 @@ def test_render_refuses_a_frame_rate_that_makes_no_sense(tmp_path, capsys):
         assert main(["render", str(src), "--out", str(tmp_path / "f"), "--fps", fps]) == 2
         assert "--fps" in capsys.readouterr().err
     assert not (tmp_path / "f").exists()
+
+
+def test_a_second_display_on_the_same_port_ends_and_says_who_holds_it(tmp_path, gl, capsys):
+    """Two displays on one cable would each see half the frames: the second one is refused."""
+    import json
+    import signal
+    import threading
+
+    from lipcap.link.virtual_pair import VirtualSerialPair
+
+    log, first_err = tmp_path / "first.jsonl", tmp_path / "first.stderr"
+    with VirtualSerialPair(115200) as pair, first_err.open("w") as err_fh:
+        first = subprocess.Popen([sys.executable, "-m", "lipcap.cli", "display", "--headless", "--link",
+                                  pair.b_path, "--fps", "10", "--size", "80x60", "--log", str(log)],
+                                 stdout=subprocess.DEVNULL, stderr=err_fh)
+        try:
+            tick, deadline = threading.Event(), time.monotonic() + 60
+            # The first display holds the port once it says "link connected" and draws.
+            while not ("link connected" in first_err.read_text() and log.exists() and log.read_text()) \
+                    and time.monotonic() < deadline:
+                assert first.poll() is None
+                tick.wait(0.05)
+            assert main(["display", "--headless", "--link", pair.b_path, "--seconds", "30",
+                         "--size", "80x60"]) == 2
+            err = capsys.readouterr().err
+            assert "is held by" in err and f"pid {first.pid}" in err, err
+        finally:
+            first.send_signal(signal.SIGTERM)
+            first.wait(timeout=60)
+    assert first.returncode == 0 and json.loads(log.read_text().splitlines()[0])["frame"] == 0
