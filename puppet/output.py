@@ -15,8 +15,9 @@ def parse_size(text: str) -> tuple[int, int]:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise ConfigError(f"size must look like 640x480, got {text!r}") from None
-    if w < 16 or h < 16 or w > 7680 or h > 4320:
-        raise ConfigError(f"size {text!r} is out of range")
+    if w < 16 or h < 16 or w > 3840 or h > 2160:
+        raise ConfigError(f"size {text!r} is out of range: 16x16 … 3840x2160 (software rendering of "
+                          f"larger frames takes minutes)")
     return w, h
 
 
