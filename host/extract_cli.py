@@ -63,8 +63,11 @@ def main_extract(args: argparse.Namespace) -> int:
     # A sequence is tracked as the live run tracks it: lighting smoothed over frames and, with a
     # model, the coefficients filtered, outliers held. --independent treats every image alone.
     extractor = Extractor(calib, n_points=args.points, adapt_lighting=not args.fixed_thresholds)
-    tracker = (None if (args.independent or model is None) else
-               CoefficientTracker(model.n_components, parse_tracker_options(args.tracker)))
+    options = parse_tracker_options(args.tracker)  # checked even when unused: a typo is an error
+    if args.tracker and (args.independent or model is None):
+        raise ConfigError("--tracker filters the coefficients of a sequence: it needs --model and no "
+                          "--independent")
+    tracker = None if (args.independent or model is None) else CoefficientTracker(model.n_components, options)
     if args.follow_roi and args.independent:
         raise ConfigError("--follow-roi follows the mouth from frame to frame; it needs a sequence, "
                           "not --independent images")

@@ -87,6 +87,12 @@ def test_calibrate_then_extract(recording, tmp_path, capsys):
     good = [ln for ln in lines if ln["found"]]
     assert len(good) == 4 and all(len(ln["contour"]) == 100 for ln in good)
     assert "000002.png" in capsys.readouterr().err
+    # --tracker settings are checked even where they would not be used, and refused there.
+    before = out.read_bytes()
+    assert main(["extract", str(frames), "--calib", str(calib), "--out", str(out), "--tracker", "beta=1"]) == 2
+    assert "needs --model" in capsys.readouterr().err
+    assert main(["extract", str(frames), "--calib", str(calib), "--out", str(out), "--tracker", "betta=1"]) == 2
+    assert "unknown key" in capsys.readouterr().err and out.read_bytes() == before
 
 
 def test_errors_are_one_clear_line(tmp_path, capsys):
