@@ -78,15 +78,19 @@ class Message:
         return TYPE_NAMES.get(self.type, f"type {self.type}")
 
     def to_json(self) -> dict:
-        """A JSON-ready dict (what ``lipcap link decode`` writes)."""
-        d = {"type": self.type_name, "seq": self.seq, "timestamp": self.timestamp_us,
+        """A JSON-ready dict (what ``lipcap link decode`` writes), named as ``lipcap run --out``
+        names the same things, so a capture renders (``lipcap render``) and re-encodes as it was:
+        ``timestamp_us`` (µs, the wire's unit), ``found``, ``character`` (the vector the display
+        draws) and ``coefficients`` (the lip coefficients, when sent)."""
+        d = {"type": self.type_name, "seq": self.seq, "timestamp_us": self.timestamp_us,
+             "found": self.type == COEFFS and bool(self.flags & FLAG_FOUND),
              "flags": {"found": bool(self.flags & FLAG_FOUND), "held": bool(self.flags & FLAG_HELD),
                        "neutral": bool(self.flags & FLAG_NEUTRAL)}}
         if self.type == COEFFS:
             # float32 on the wire: 7 significant digits say all it holds
-            d["coefficients"] = [float(f"{v:.7g}") for v in self.character]
+            d["character"] = [float(f"{v:.7g}") for v in self.character]
             if self.lip:
-                d["lip_coefficients"] = [float(f"{v:.7g}") for v in self.lip]
+                d["coefficients"] = [float(f"{v:.7g}") for v in self.lip]
         elif self.type == STATUS:
             d["status"] = STATUS_NAMES.get(self.status, str(self.status))
         elif self.type == HELLO:

@@ -66,7 +66,7 @@ def digest(kind: str, parts: dict[str, Any], length: int = 16) -> str:
         if isinstance(value, np.ndarray):
             if not np.issubdtype(value.dtype, np.integer):
                 raise InputArrayError(f"{name}: hash integers, not {value.dtype} (quantise floats first)")
-            h.update(json.dumps(list(value.shape)).encode() + b"\0")
+            h.update(json.dumps(list(value.shape), separators=(",", ":")).encode() + b"\0")
             h.update(np.ascontiguousarray(value, dtype="<i8").tobytes())
         else:
             h.update(json.dumps(value, sort_keys=True, separators=(",", ":")).encode() + b"\0")

@@ -44,7 +44,10 @@ def _as_message(line: dict, k: int, where: str) -> Message:
 
 def main_render(args: argparse.Namespace) -> int:
     path = Path(args.input)
-    numbered = read_pose_lines(path, "to render")
+    # HELLO lines of a decoded capture (lipcap link decode) carry no pose.
+    numbered = [(k, ln) for k, ln in read_pose_lines(path, "to render") if ln.get("type") != "HELLO"]
+    if not numbered:
+        raise FileFormatError(f"{path}: no pose lines to render")
     lines, line_no = [ln for _, ln in numbered], [k for k, _ in numbered]
     character = Character.load(args.character or default_character_path())
     size = parse_size(args.size)

@@ -114,3 +114,22 @@ def test_a_damaged_character_is_refused(dog, tmp_path, damage, message):
     assert json.loads(bytes(arrays["header"]).decode())["format"] == "lipcap.character"
     with pytest.raises(FileFormatError, match=message):
         Character.load(path)
+
+
+def test_the_identity_is_what_docs_protocol_md_says(dog):
+    """A display written elsewhere computes HELLO's character id from the recipe in the protocol
+    document; this does it with hashlib alone, without lipcap's code."""
+    import hashlib
+    import json
+
+    h = hashlib.sha256(b"lipcap.character/2\0")
+    for name in ("key_names", "keys", "neutral", "triangles"):
+        h.update(name.encode() + b"\0")
+        if name in ("keys", "triangles"):
+            arr = np.rint(dog.keys * 2.0**20) if name == "keys" else dog.triangles
+            h.update(json.dumps(list(arr.shape), separators=(",", ":")).encode() + b"\0")
+            h.update(arr.astype("<i8").tobytes())
+        else:
+            value = list(dog.key_names) if name == "key_names" else dog.neutral
+            h.update(json.dumps(value, separators=(",", ":")).encode() + b"\0")
+    assert h.hexdigest()[:16] == dog.identity()

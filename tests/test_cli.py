@@ -119,8 +119,13 @@ def test_link_encode_decode_round_trip(tmp_path, capsys):
     out = [json.loads(s) for s in (tmp_path / "o.jsonl").read_text().splitlines()]
     assert [o["type"] for o in out] == ["COEFFS", "STATUS", "COEFFS"]
     assert [o["seq"] for o in out] == [0, 1, 2]
-    assert out[0]["coefficients"] == [0.25, -0.75] and out[0]["lip_coefficients"] == [0.5, 1.5, -2.0]
-    assert out[1]["status"] == "no lips" and out[2]["coefficients"] == [1.0, 2.0]
+    assert out[0]["character"] == [0.25, -0.75] and out[0]["coefficients"] == [0.5, 1.5, -2.0]
+    assert out[1]["status"] == "no lips" and out[2]["character"] == [1.0, 2.0]
+    assert [o["found"] for o in out] == [True, False, True] and out[0]["timestamp_us"] == 0
+    # Named as run --out names them: a decoded capture encodes back to the same bytes, and renders.
+    assert main(["link", "encode", str(tmp_path / "o.jsonl"), "--out", str(tmp_path / "again.bin")]) == 0
+    assert (tmp_path / "again.bin").read_bytes() == data
+    assert main(["render", str(tmp_path / "o.jsonl"), "--out", str(tmp_path / "cap"), "--size", "80x60"]) == 0
     capsys.readouterr()
     assert main(["link", "decode", str(tmp_path / "bad.bin"), "--out", str(tmp_path / "b.jsonl")]) == 0
     err = capsys.readouterr().err

@@ -41,6 +41,32 @@ def test_documented_frame_vectors():
     assert encode(status(2, 2000, STATUS_NO_LIPS)).hex() == "0401030203d007010101010101040176b800"
 
 
+def _doc_vectors():
+    import re
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
+    return re.findall(r"^\| (.+?) \| `([0-9a-f]+)` \| `([0-9a-f]+)` \|$", doc, re.M)
+
+
+def test_every_vector_in_the_protocol_document_decodes_and_encodes_back():
+    """Each row of docs/protocol.md's table: the frame decodes to one message whose payload is
+    the row's payload, and that message encodes to the row's frame, byte for byte."""
+    from lipcap.link.codec import MAX_FRAME, payload
+
+    rows = _doc_vectors()
+    described = " ".join(r[0] for r in rows)
+    for needed in ("held", "neutral", "heartbeat", "camera device lost", "shutting down", "no lips",
+                   "HELLO", "CRC", "largest"):
+        assert needed in described, needed
+    for desc, pay, frame in rows:
+        dec = Decoder()
+        msgs = list(dec.feed(bytes.fromhex(frame)))
+        assert len(msgs) == 1 and dec.stats.dropped == 0, desc
+        assert payload(msgs[0]).hex() == pay and encode(msgs[0]).hex() == frame, desc
+    assert max(len(f) // 2 for _, _, f in rows) <= MAX_FRAME == 244
+
+
 finite = st.floats(allow_nan=False, allow_infinity=False, width=32)
 
 
