@@ -29,6 +29,8 @@ FORMAT = "lipcap.mapping"
 VERSION = 1
 
 
+MAX_E_MAP = 100.0  # SD of the character per SD of the lips; fitted mappings are of order 1
+
 @dataclass(frozen=True)
 class Mapping:
     """A fitted cross-subject mapping.
@@ -88,6 +90,16 @@ class Mapping:
         try:
             e_map = np.asarray(data.pop("e_map"), dtype=np.float64)
             x = np.asarray(data.pop("x"), dtype=np.float64)
-            return cls(e_map, x, {k: v for k, v in data.items() if k not in ("format", "version")})
         except (KeyError, TypeError, ValueError) as exc:
+            raise FileFormatError(f"{path}: invalid mapping ({exc})") from None
+        # Both map standard deviations onto standard deviations: a fitted E_map holds entries of
+        # order 1, X only -1, 0, 1. Anything else would send the puppet far beyond its key shapes.
+        if e_map.ndim != 2 or not np.isfinite(e_map).all() or np.abs(e_map).max(initial=0) > MAX_E_MAP:
+            raise FileFormatError(f"{path}: e_map must be a matrix of finite numbers within ±{MAX_E_MAP:g} "
+                                  f"(damaged file); re-run 'lipcap calibrate mapping'")
+        if x.ndim != 2 or not np.isin(x, (-1.0, 0.0, 1.0)).all():
+            raise FileFormatError(f"{path}: x must be a matrix of -1, 0 and 1 (damaged file)")
+        try:
+            return cls(e_map, x, {k: v for k, v in data.items() if k not in ("format", "version")})
+        except (TypeError, ValueError) as exc:
             raise FileFormatError(f"{path}: invalid mapping ({exc})") from None

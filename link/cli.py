@@ -113,5 +113,7 @@ def main_decode(args: argparse.Namespace) -> int:
         raise FileFormatError(f"{args.input}: no lipcap frame in its {len(data)} bytes ({dec.stats.summary()}); "
                               f"is it a capture of the link (docs/protocol.md)?")
     atomic_write(args.out, "".join(json.dumps(msg.to_json()) + "\n" for msg in messages))
-    print(f"decoded: {dec.stats.summary()}", file=sys.stderr)
+    tail = (f"; the last {dec.pending_bytes} bytes are an unfinished frame (the capture ends mid-frame)"
+            if dec.pending_bytes else "")
+    print(f"decoded: {dec.stats.summary()}{tail}", file=sys.stderr)
     return 0

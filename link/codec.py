@@ -240,6 +240,11 @@ class Decoder:
         """Forget the last sequence number (after a reconnect the sender may restart)."""
         self._last_seq = None
 
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes of a frame begun but not ended (no 0x00 yet): a capture cut mid-frame."""
+        return len(self._buf)
+
     def feed(self, chunk: bytes) -> Iterator[Message]:
         """Decode a chunk of any size; never raises on bad bytes."""
         self.stats.bytes_in += len(chunk)

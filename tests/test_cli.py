@@ -127,6 +127,11 @@ def test_link_encode_decode_round_trip(tmp_path, capsys):
     assert (tmp_path / "again.bin").read_bytes() == data
     assert main(["render", str(tmp_path / "o.jsonl"), "--out", str(tmp_path / "cap"), "--size", "80x60"]) == 0
     capsys.readouterr()
+    (tmp_path / "cut.bin").write_bytes(data[:-5])  # a capture that stops mid-frame
+    assert main(["link", "decode", str(tmp_path / "cut.bin"), "--out", str(tmp_path / "c.jsonl")]) == 0
+    last_frame = len(data) - (data[:-1].rindex(b"\x00") + 1)  # its 0x00 delimiter included
+    assert f"the last {last_frame - 5} bytes are an unfinished frame" in capsys.readouterr().err
+    capsys.readouterr()
     assert main(["link", "decode", str(tmp_path / "bad.bin"), "--out", str(tmp_path / "b.jsonl")]) == 0
     err = capsys.readouterr().err
     assert "decoded: 2 messages" in err and "0 CRC, 0 COBS, 0 length" not in err

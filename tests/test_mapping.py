@@ -85,3 +85,22 @@ def test_mapping_file_round_trip(tmp_path):
         Mapping.load(p)
     with pytest.raises(InputArrayError):
         back.apply([1.0, np.nan, 0.0])
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("e_map", [[1e308, 0.0, 0.0], [0.0, 1.0, 0.0]], "within"),
+    ("e_map", [[float("nan"), 0.0, 0.0], [0.0, 1.0, 0.0]], "finite"),
+    ("x", [[-1.0, 0.0, 0.0], [0.0, 0.5, 0.0]], "-1, 0 and 1"),
+])
+def test_a_damaged_mapping_is_refused(tmp_path, field, value, message):
+    """An E_map entry of 1e308 would send -8e306 to the puppet: refused on load."""
+    import json
+
+    m = fit_mapping(_lip_keys(), np.eye(4), _lip_keys(2)[:2], PAPER_X)
+    p = tmp_path / "map.json"
+    m.save(p)
+    data = json.loads(p.read_text())
+    data[field] = value
+    p.write_text(json.dumps(data))
+    with pytest.raises(FileFormatError, match=message):
+        Mapping.load(p)
