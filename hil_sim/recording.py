@@ -91,6 +91,12 @@ def open_recording(path: str | os.PathLike) -> Recording:
     for key in ("fps", "frame_size"):
         if key not in meta:
             raise FileFormatError(f"{meta_path}: metadata lacks {key!r}")
+    fps, size = meta["fps"], meta["frame_size"]
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps <= 1000:
+        raise FileFormatError(f"{meta_path}: fps must be a number in (0, 1000], got {fps!r}")
+    if (not isinstance(size, list) or len(size) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) and 0 < v <= 16384 for v in size)):
+        raise FileFormatError(f"{meta_path}: frame_size must be [width, height] in pixels, got {size!r}")
     return Recording(path, meta)
 
 

@@ -198,3 +198,19 @@ def test_tracker_help_names_every_setting():
     from lipcap.host.temporal import TrackerConfig
 
     assert all(f.name in TRACKER_HELP for f in dataclasses.fields(TrackerConfig))
+
+
+@pytest.mark.parametrize("fps", [0, -15, "fast", float("nan")])
+def test_a_recording_with_an_impossible_frame_rate_is_refused(recording, tmp_path, fps, capsys):
+    """A recording made elsewhere with fps 0 would crash run, replay and extract; open_recording,
+    which all of them read it through, refuses it (shown here through replay)."""
+    import shutil
+
+    rec = tmp_path / "rec"
+    shutil.copytree(recording, rec)
+    meta = json.loads((rec / "recording.json").read_text())
+    meta["fps"] = fps
+    (rec / "recording.json").write_text(json.dumps(meta))
+    assert main(["replay", str(rec), "--out", str(tmp_path / "replayed")]) == 2
+    assert "fps must be a number" in capsys.readouterr().err
+    assert not (tmp_path / "replayed").exists()
