@@ -63,6 +63,9 @@ def fit_shape_model(
                                   f"need at least {n_components + 1} frames with lips found")
     if not np.isfinite(c).all():
         raise InputArrayError("contours contain NaN or infinite coordinates")
+    if k < 2:
+        raise InputArrayError(f"lips were found in {k} frame{'s' if k != 1 else ''}: a shape model needs "
+                              "at least 2 (are these the speaker's frames, and the right calibration?)")
     if normalisation == "corners":
         n_pts = c.shape[1]
         origin = (0.5 * (c[:, 0] + c[:, n_pts // 2])).mean(axis=0)

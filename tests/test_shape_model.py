@@ -139,3 +139,11 @@ def test_identity_is_the_same_for_a_refit_on_another_machine(latent, monkeypatch
     assert fit_shape_model(contours + [0.0, 1e-3], calib, n_components=3,
                            normalisation="roi-centre").identity() != fit_shape_model(
         contours, calib, n_components=3, normalisation="roi-centre").identity()
+
+
+def test_no_frames_with_lips_is_a_clear_error(latent):
+    _, _, calib = latent
+    with pytest.raises(InputArrayError, match="lips were found in 0 frames"):
+        fit_shape_model(np.zeros((0, 200, 2)), calib)
+    with pytest.raises(InputArrayError, match="lips were found in 1 frame:"):
+        fit_shape_model(np.zeros((1, 200, 2)), calib)
