@@ -36,9 +36,14 @@ def parse_x(text: str) -> np.ndarray:
     if text == "paper":
         return PAPER_X.copy()
     try:
-        return np.array([[float(v) for v in row.split(",")] for row in text.split(";")])
+        x = np.array([[float(v) for v in row.split(",")] for row in text.split(";")])
     except ValueError:
         raise ConfigError(f"--x {text!r}: expected 'paper' or rows like '-1,0,0;0,-1,0'") from None
+    bad = sorted({float(v) for v in x.ravel() if v not in (-1.0, 0.0, 1.0)})
+    if bad:
+        raise ConfigError(f"--x {text!r}: entries are -1, 0 or 1 (a character component follows a lip "
+                          f"component, its mirror, or not at all), got {bad}")
+    return x
 
 
 def _key_images(pairs, recording):

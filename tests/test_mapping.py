@@ -104,3 +104,16 @@ def test_a_damaged_mapping_is_refused(tmp_path, field, value, message):
     p.write_text(json.dumps(data))
     with pytest.raises(FileFormatError, match=message):
         Mapping.load(p)
+
+
+def test_the_exchange_matrix_option_names_what_is_wrong():
+    from lipcap.calibration.mapping_cli import parse_keys, parse_x
+    from lipcap.errors import ConfigError
+
+    np.testing.assert_array_equal(parse_x("-1,0,0;0,-1,0"), PAPER_X)
+    for text, message in (("-1,0;0,2", r"got \[2.0\]"), ("1,nan", "got"), ("1,0;0", "expected"),
+                          ("a,b", "expected")):
+        with pytest.raises(ConfigError, match=message):
+            parse_x(text)
+    with pytest.raises(ConfigError, match="'open' is not KEY=FRAME"):
+        parse_keys("open,closed=3")
