@@ -214,3 +214,50 @@ def test_a_recording_with_an_impossible_frame_rate_is_refused(recording, tmp_pat
     assert main(["replay", str(rec), "--out", str(tmp_path / "replayed")]) == 2
     assert "fps must be a number" in capsys.readouterr().err
     assert not (tmp_path / "replayed").exists()
+
+
+def test_a_link_that_never_opens_reports_no_capture_to_sent(tmp_path, capsys):
+    """The cable is not there (a device path that does not exist): the run runs, says so in its
+    figures, and does not report capture→sent times for bytes that were never sent."""
+    from lipcap.demo import calibrate_from_recording
+    from lipcap.hil_sim.recording import open_recording
+
+    d = tmp_path / "models"
+    d.mkdir()
+    calibrate_from_recording(open_recording(bundled_recording()), d)
+    stats = tmp_path / "stats.json"
+    assert main(["run", "--source", f"sim:{bundled_recording()}", "--calib", str(d / "calib.json"),
+                 "--model", str(d / "lip_model.npz"), "--mapping", str(d / "mapping.json"), "--fast",
+                 "--link", str(tmp_path / "ttyUSB-not-plugged"), "--stats", str(stats)]) == 0
+    figures = json.loads(stats.read_text())
+    assert figures["frames"] == 120 and figures["capture_to_sent_ms"]["p50"] is None
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--out", "x.avi"], "written as .mp4"),
+    (["--size", "7680x4320"], "out of range"),
+])
+def test_render_refuses_outputs_it_cannot_make_well(tmp_path, capsys, argv, message):
+    src = tmp_path / "poses.jsonl"
+    src.write_text('{"timestamp": 0.0, "character": [0.1]}\n')
+    args = ["render", str(src), "--out", str(tmp_path / "f.mp4")]
+    for i in range(0, len(argv), 2):
+        if argv[i] in args:
+            args[args.index(argv[i]) + 1] = str(tmp_path / argv[i + 1]) if argv[i] == "--out" else argv[i + 1]
+        else:
+            args += argv[i:i + 2]
+    assert main(args) == 2
+    assert message in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["poses.jsonl"]
+
+
+def test_a_damaged_model_file_says_damaged_not_numpy_internals(tmp_path, capsys):
+    bad = tmp_path / "lip_model.npz"
+    bad.write_bytes(b"PK\x03\x04" + bytes(200))
+    calib = tmp_path / "calib.json"
+    calib.write_text("{}")
+    assert main(["calibrate", "mapping", "--lip-model", str(bad), "--keys", "open=1", "--out",
+                 str(tmp_path / "m.json")]) == 2
+    err = capsys.readouterr().err
+    assert "not a readable lipcap lip model (damaged file" in err and "pickle" not in err
