@@ -64,7 +64,9 @@ class CalibrationResult:
 
 
 def choose_roi(masks: Sequence[np.ndarray], margin: int) -> Roi:
-    """Union of the masks' bounding boxes grown by ``margin``, clipped, even-sized."""
+    """Union of the masks' bounding boxes grown by ``margin``, clipped, even-sized, at an even
+    origin: the OAK's ImageManip crops NV12, whose chroma is 2×2, so the device (and the
+    simulated graph, which crops the same way) needs both even."""
     h, w = masks[0].shape
     ys, xs = [], []
     for m in masks:
@@ -73,6 +75,7 @@ def choose_roi(masks: Sequence[np.ndarray], margin: int) -> Roi:
         xs += [xx.min(), xx.max()]
     x0, x1 = max(min(xs) - margin, 0), min(max(xs) + margin, w - 1)
     y0, y1 = max(min(ys) - margin, 0), min(max(ys) + margin, h - 1)
+    x0, y0 = x0 - x0 % 2, y0 - y0 % 2  # one more pixel of margin rather than an odd origin
     rw, rh = x1 - x0 + 1, y1 - y0 + 1
     # Even sizes: shrink by one pixel only if growing would leave the frame.
     if rw % 2:

@@ -3,13 +3,24 @@ from __future__ import annotations
 
 import argparse
 
+from lipcap.errors import ConfigError
+
 from .config import PipelineConfig
 from .dai_import import depthai
 from .graph import build_graph, describe
 
 
 def main_show(args: argparse.Namespace) -> int:
-    config = PipelineConfig.load(args.config) if args.config else PipelineConfig()
+    if args.calib and args.config:
+        raise ConfigError("give --calib (the graph a run builds) or --config, not both")
+    if args.calib:
+        from lipcap.host.calib import LipCalibration
+        from lipcap.host.run import device_config
+
+        config = device_config(LipCalibration.load(args.calib))
+        print(f"the graph 'lipcap run --calib {args.calib}' builds (the same on an OAK and in the simulator):")
+    else:
+        config = PipelineConfig.load(args.config) if args.config else PipelineConfig()
     dai = depthai()
     # dai.Pipeline(False) has no device, so no Camera node can exist in it: a host node
     # stands in for the camera's output, which is what the simulator feeds too.

@@ -74,6 +74,16 @@ class PipelineConfig:
             raise ValueError(f"frame_type must be one of {', '.join(FRAME_TYPES)}, got {self.frame_type!r}")
 
     @classmethod
+    def cropping(cls, frame_size: tuple[int, int], roi: tuple[int, int, int, int], fps: float = 15.0,
+                 frame_type: str = "BGR888i") -> "PipelineConfig":
+        """Whole frames of ``frame_size`` in, the ROI ``(x, y, w, h)`` cropped by the ImageManip out at
+        its own size: the graph ``lipcap run`` builds from a calibration (raises ValueError for an
+        ROI the ImageManip cannot crop, e.g. an odd origin)."""
+        x, y, w, h = roi
+        return cls(sensor_size=tuple(frame_size), fps=fps, roi=CropRoi(x, y, w, h), output_size=(w, h),
+                   frame_type=frame_type)
+
+    @classmethod
     def full_frame(cls, size: tuple[int, int], fps: float, frame_type: str = "BGR888i") -> "PipelineConfig":
         """No crop: the ROI is the whole (even-sized) frame and the output is the same size."""
         w, h = size[0] - size[0] % 2, size[1] - size[1] % 2

@@ -15,9 +15,10 @@ import sys
 import threading
 import time
 from collections import defaultdict
+from pathlib import Path
 
 from lipcap.errors import ConfigError
-from lipcap.firmware_pipeline.config import CropRoi, PipelineConfig
+from lipcap.firmware_pipeline.config import PipelineConfig
 from lipcap.histogram import DurationHistogram
 from lipcap.link.codec import (FLAG_FOUND, FLAG_HELD, STATUS_NO_LIPS, STATUS_SHUTDOWN, coeffs, hello,
                                status)
@@ -46,23 +47,44 @@ class StageTimes:
         return ", ".join(f"{k} {v.percentile(50):.2f}/{v.percentile(99):.2f}" for k, v in self.t.items() if len(v))
 
 
-def _open_source(text: str, calib: LipCalibration, fast: bool, faults=None, play_fps=None, loop=False):
+def device_config(calib: LipCalibration, fps: float = 15.0) -> PipelineConfig:
+    """The graph a run builds from a calibration: the whole frame in, the calibration's ROI
+    cropped by the ImageManip (on the OAK, or on the host in the simulator), BGR out.
+
+    Raises
+    ------
+    ConfigError
+        For an ROI the ImageManip cannot crop (odd origin: calibrations from before lipcap kept
+        the ROI even).
+    """
+    r = calib.roi
+    try:
+        return PipelineConfig.cropping(calib.frame_size, (r.x, r.y, r.w, r.h), fps)
+    except ValueError as exc:
+        raise ConfigError(f"the calibration's ROI cannot be cropped by the ImageManip ({exc}); recalibrate "
+                          "(lipcap calibrate thresholds keeps the ROI even)") from None
+
+
+def _open_source(text: str, calib: LipCalibration, fast: bool, faults=None, play_fps=None, loop=False,
+                 host_crop: bool = False):
+    """The source and where its ROI is cropped: ``"graph"`` (the ImageManip, as on the OAK) or
+    ``"host"`` (whole frames to the host, which crops: ``--follow-roi`` moves the ROI)."""
     kind, where = parse_source(text)
     if kind == "sim":
+        from lipcap.hil_sim.recording import open_recording
         from lipcap.hil_sim.sim_device import Faults, SimulatedDevice
 
-        # No crop in the simulated graph: the host crops the calibration's ROI itself.
-        return SimulatedDevice(where, timing="fast" if fast else "recorded", faults=faults or Faults(),
-                               loop=loop, play_fps=play_fps), False
+        config = None
+        if not host_crop:
+            fps = open_recording(where).fps if (Path(where) / "recording.json").is_file() else 15.0
+            config = device_config(calib, min(fps, 240.0))  # the graph the OAK runs, on the host
+        device = SimulatedDevice(where, config, timing="fast" if fast else "recorded", faults=faults or Faults(),
+                                 loop=loop, play_fps=play_fps)
+        return device, "host" if host_crop else "graph"
     if faults is not None or play_fps is not None or loop:
         raise ConfigError("fault injection (--drop-every, --stall-at, …), --sim-fps and --loop are for "
                           "sim: sources only")
-    r = calib.roi
-    if r.x % 2 or r.y % 2:
-        raise ConfigError("the calibration's ROI origin is odd; the OAK crops on even pixels — recalibrate")
-    w, h = calib.frame_size
-    config = PipelineConfig(sensor_size=(w, h), roi=CropRoi(r.x, r.y, r.w, r.h), output_size=(r.w, r.h))
-    return OakSource(config, where), True
+    return OakSource(device_config(calib), where), "graph"
 
 
 def _pct(hist: DurationHistogram, q):
@@ -114,7 +136,12 @@ def main_run(args: argparse.Namespace) -> int:
         raise ConfigError("--follow-roi needs the host to crop the ROI (sim: sources); the OAK crops on "
                           "the device with a fixed ImageManip configuration")
     follower = RoiFollower(calib.roi, calib.frame_size) if args.follow_roi else None
-    source, roi_applied = _open_source(args.source, calib, args.fast, faults, args.sim_fps, args.loop)
+    source, crop = _open_source(args.source, calib, args.fast, faults, args.sim_fps, args.loop,
+                                host_crop=args.follow_roi)
+    roi_applied = crop == "graph"
+    if crop == "host":
+        print("lipcap run: --follow-roi: whole frames come to the host, which crops the followed ROI "
+              "(the graph does not crop)", file=sys.stderr)
 
     sender = None
     if args.link:
@@ -243,6 +270,7 @@ def main_run(args: argparse.Namespace) -> int:
     el = max(time.monotonic() - t_start, 1e-9)
     if args.stats:
         summary = run_summary(n, found, at_edge, dropped, light_limited, el, source, tracker, stages, e2e)
+        summary["crop"] = crop
         atomic_write(args.stats, json.dumps(summary, indent=2) + "\n")
     print(f"lipcap run: done: {n} frames ({n / el:.1f} fps), lips in {found}, dropped {dropped}, outliers held "
           f"{tracker.outliers}" + (f"; capture→sent p50 {e2e.percentile(50):.1f} ms, p99 "

@@ -307,6 +307,8 @@ def _add_device(sub: argparse._SubParsersAction) -> None:
                         description="Build the graph in dai.Pipeline(False) and print its nodes, links, "
                         "crop and frame types. Never looks for a device.")
     s.add_argument("--config", type=InputPath, help="pipeline configuration JSON (default: built-in)")
+    s.add_argument("--calib", type=InputPath,
+                   help="show the graph 'lipcap run' builds with this calibration (its ROI cropped in the graph)")
     s.set_defaults(func=_run("lipcap.firmware_pipeline.cli", "main_show"))
     r = sub.add_parser(
         "replay", help="write the frames as the simulated device delivers them",

@@ -261,3 +261,31 @@ def test_a_damaged_model_file_says_damaged_not_numpy_internals(tmp_path, capsys)
                  str(tmp_path / "m.json")]) == 2
     err = capsys.readouterr().err
     assert "not a readable lipcap lip model (damaged file" in err and "pickle" not in err
+
+
+def test_the_simulator_crops_in_the_graph_as_the_oak_does(tmp_path, capsys):
+    """Parity: 'lipcap run --source sim:' crops the calibration's ROI in the DepthAI graph (the
+    ImageManip, as on the device); 'lipcap extract' crops on the host. Same recording, same
+    contours (fixed thresholds, so no lighting state differs); --follow-roi crops on the host."""
+    from lipcap.demo import calibrate_from_recording
+    from lipcap.hil_sim.recording import open_recording
+
+    d = tmp_path / "models"
+    d.mkdir()
+    calibrate_from_recording(open_recording(bundled_recording()), d)
+    common = ["--calib", str(d / "calib.json"), "--fixed-thresholds"]
+    runs = {}
+    for name, extra in (("graph", []), ("host", ["--follow-roi"])):
+        out, stats = tmp_path / f"{name}.jsonl", tmp_path / f"{name}.json"
+        assert main(["run", "--source", f"sim:{bundled_recording()}", *common, "--model", str(d / "lip_model.npz"),
+                     "--fast", "--contours", "--out", str(out), "--stats", str(stats), *extra]) == 0
+        assert json.loads(stats.read_text())["crop"] == name
+        runs[name] = [json.loads(s) for s in out.read_text().splitlines()]
+    assert main(["extract", str(bundled_recording()), *common, "--out", str(tmp_path / "x.jsonl")]) == 0
+    extracted = [json.loads(s) for s in (tmp_path / "x.jsonl").read_text().splitlines()]
+    assert "follow-roi" in capsys.readouterr().err
+    for name, lines in runs.items():
+        assert len(lines) == len(extracted) == 120
+        diff = np.concatenate([np.linalg.norm(np.subtract(a["contour"], b["contour"]), axis=1)
+                               for a, b in zip(lines, extracted) if a["found"] and b["found"]])
+        assert diff.size >= 100 * 200 and np.median(diff) <= 0.05, (name, np.median(diff))

@@ -223,3 +223,40 @@ def test_host_processing_runs_as_a_node_of_the_graph(tmp_path):
         dev.stop()
     for k, f in enumerate(frames):
         np.testing.assert_allclose(results[k].contour, extractor(f.image).contour, atol=1e-9)
+
+
+def test_the_whole_frame_crop_bug_of_depthai_3_12_is_still_there():
+    """firmware_pipeline/graph.py leaves the crop out when the ROI is the whole frame, because the
+    host ImageManip of depthai 3.12.0 returns an all-zero image for that crop. This test shows the
+    bug itself: when a depthai upgrade fixes it, it fails, and the workaround can go."""
+    import datetime
+
+    from lipcap.firmware_pipeline.dai_import import bgr_frame, depthai
+
+    dai = depthai()
+    image = np.random.default_rng(5).integers(1, 255, (120, 160, 3), dtype=np.uint8)
+
+    class Source(dai.node.ThreadedHostNode):
+        def __init__(self):
+            super().__init__()
+            self.out = self.createOutput()
+
+        def run(self):
+            self.out.send(bgr_frame(image, 0))
+
+    with dai.Pipeline(False) as pipeline:
+        src = pipeline.create(Source)
+        manip = pipeline.create(dai.node.ImageManip)
+        manip.setRunOnHost(True)
+        manip.initialConfig.addCrop(0, 0, 160, 120)  # exactly the whole frame
+        manip.initialConfig.setOutputSize(160, 120)
+        manip.initialConfig.setFrameType(dai.ImgFrame.Type.BGR888i)
+        manip.setMaxOutputFrameSize(2 * 160 * 120 * 3 + 65536)
+        src.out.link(manip.inputImage)
+        queue = manip.out.createOutputQueue(maxSize=4, blocking=True)
+        pipeline.start()
+        msg = queue.get(datetime.timedelta(seconds=20))
+        out = np.array(msg.getCvFrame(), copy=True)
+        pipeline.stop()
+    assert out.shape == image.shape
+    assert not out.any(), "depthai's whole-frame crop works now: drop the workaround in firmware_pipeline/graph.py"
