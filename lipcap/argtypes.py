@@ -49,6 +49,7 @@ fraction = ranged("fraction", 0, 1, low_open=True)  # (0, 1]: a share of the var
 strength = ranged("strength", 0, 0.95)  # [0, 0.95]: how far light swings (0 = off)
 positive = ranged("positive", 0, low_open=True)  # any size > 0 (a step in SD)
 non_negative = ranged("non_negative", 0)  # any size >= 0 (noise SD, jitter ms, light cycles)
+samples = ranged("samples", 0, 16, integer=True)  # antialiasing samples per pixel (0 = none)
 
 NUMBER_TYPES = (count, every, frame_index, seed, pixels, baud, rate, seconds, delay, fraction, strength,
-                positive, non_negative)
+                positive, non_negative, samples)

@@ -259,6 +259,8 @@ def _add_puppet(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--character", type=InputPath, help="character file (default: the bundled dog)")
     d.add_argument("--fullscreen", action="store_true")
     d.add_argument("--headless", action="store_true", help="render offscreen (EGL), no window")
+    d.add_argument("--msaa", type=argtypes.samples, choices=(0, 2, 4, 8), default=4,
+                   help="antialiasing samples, headless (default 4; 0 = none, the fastest on software GL)")
     d.add_argument("--out", type=OutputFileOrDir, help="with --headless: a folder for PNG frames, or FILE.mp4")
     d.add_argument("--size", default="640x480", help="window or frame size WxH (default 640x480)")
     d.add_argument("--fps", type=argtypes.rate, default=30.0, help="frames per second drawn (default 30)")

@@ -23,22 +23,27 @@ def main_bench_display(args: argparse.Namespace) -> int:
     dog = Character.load(default_character_path())
     ctx = headless_context()
     scene = PuppetScene(ctx, dog)
-    print(f"lipcap bench display — {ctx.info['GL_RENDERER']}, {dog.n_vertices} vertices, "
-          f"4x multisampling, readback included")
+    print(f"lipcap bench display — {ctx.info['GL_RENDERER']}, {dog.n_vertices} vertices; frames/s with "
+          f"the pixels read back (a display that records, --out) and only drawn (a display that does not)")
+    print(f"  {'size':<10}{'antialiasing':>14}{'read back':>11}{'drawn':>9}")
     for size in ((640, 480), (1280, 720)):
-        target = Offscreen(ctx, size)
-        for _ in range(5):
-            target.use()
-            scene.draw(dog.neutral_coefficients, size)
-            target.read()
-        t0 = time.perf_counter()
-        for i in range(args.frames):
-            target.use()
-            scene.draw(dog.neutral_coefficients * np.cos(i / 7.0), size)
-            target.read()
-        fps = args.frames / (time.perf_counter() - t0)
-        target.release()
-        print(f"  {size[0]}x{size[1]}: {fps:6.1f} frames/s")
+        for samples in (4, 0):
+            target = Offscreen(ctx, size, samples=samples)
+            row = []
+            for done in (target.read, target.finish):
+                for _ in range(5):
+                    target.use()
+                    scene.draw(dog.neutral_coefficients, size)
+                    done()
+                t0 = time.perf_counter()
+                for i in range(args.frames):
+                    target.use()
+                    scene.draw(dog.neutral_coefficients * np.cos(i / 7.0), size)
+                    done()
+                row.append(args.frames / (time.perf_counter() - t0))
+            target.release()
+            aa = f"{target.samples}x MSAA" if target.samples > 1 else "none"
+            print(f"  {size[0]}x{size[1]:<6}{aa:>14}{row[0]:>11.1f}{row[1]:>9.1f}")
 
     # Latency: a COEFFS message arrives on a pty (115200 baud) → the first frame read back that shows it.
     size = (640, 480)

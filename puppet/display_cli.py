@@ -90,7 +90,7 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
                           "or use --pace fixed for a video")
     ctx = headless_context()
     scene = PuppetScene(ctx, character)
-    target = Offscreen(ctx, size)
+    target = Offscreen(ctx, size, samples=args.msaa)
     sink = FrameSink(args.out, args.fps, size) if args.out else None
     log = open(args.log, "w", buffering=1) if args.log else None  # line-buffered: read while it runs
     start = time.monotonic()
@@ -106,7 +106,8 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
             target.use()
             scene.draw(pose, size)
             st = state.follower.status
-            pixels = target.read()  # read back: the frame's pixels exist now
+            # The frame's pixels exist now: read back when they are written, else only waited for.
+            pixels = target.read() if sink is not None else target.finish()
             drawn_us = time.monotonic_ns() // 1000
             entry = {"frame": frame, "t": round(now, 4), "drawn_us": drawn_us, "seq": st.last_seq,
                      "state": st.state, "pose": [round(float(v), 4) for v in pose]}

@@ -39,25 +39,35 @@ def headless_context():
 
 
 class Offscreen:
-    """A render target of ``size`` = (width, height) in ``ctx``, 4× multisampled."""
+    """A render target of ``size`` = (width, height) in ``ctx``, ``samples``× multisampled
+    (0: none, drawn straight into the plain framebuffer)."""
 
     def __init__(self, ctx, size: tuple[int, int], samples: int = 4) -> None:
         w, h = size
         if w < 16 or h < 16:
             raise DisplayError(f"render size {w}x{h} is too small")
         self.ctx, self.size = ctx, (int(w), int(h))
-        samples = min(samples, ctx.max_samples)
-        self._ms = ctx.framebuffer(color_attachments=[ctx.renderbuffer(self.size, 4, samples=samples)])
+        self.samples = min(samples, ctx.max_samples)
         self._plain = ctx.framebuffer(color_attachments=[ctx.renderbuffer(self.size, 4)])
+        self._ms = (ctx.framebuffer(color_attachments=[ctx.renderbuffer(self.size, 4, samples=self.samples)])
+                    if self.samples > 1 else self._plain)
 
     def use(self):
         """Bind the multisampled framebuffer for drawing; returns it."""
         self._ms.use()
         return self._ms
 
+    def finish(self) -> None:
+        """Resolve the frame and wait until the GL has drawn it, without reading it back (for a
+        display nobody records: the pixels exist, nothing needs them in memory)."""
+        if self._ms is not self._plain:
+            self.ctx.copy_framebuffer(self._plain, self._ms)
+        self.ctx.finish()
+
     def read(self) -> np.ndarray:
         """The rendered image as (H, W, 3) uint8 RGB, top row first."""
-        self.ctx.copy_framebuffer(self._plain, self._ms)
+        if self._ms is not self._plain:
+            self.ctx.copy_framebuffer(self._plain, self._ms)
         data = self._plain.read(components=3, alignment=1)
         img = np.frombuffer(data, np.uint8).reshape(self.size[1], self.size[0], 3)
         return np.ascontiguousarray(img[::-1])
@@ -66,7 +76,7 @@ class Offscreen:
         # Unbind first: moderngl rebinds "the current framebuffer" when it makes the next one,
         # and rebinding a deleted one is GL_INVALID_OPERATION.
         self.ctx.detect_framebuffer(0).use()
-        for fbo in (self._ms, self._plain):
+        for fbo in {id(f): f for f in (self._ms, self._plain)}.values():
             for att in fbo.color_attachments:
                 att.release()
             fbo.release()
