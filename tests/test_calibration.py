@@ -41,7 +41,9 @@ def test_roi_is_union_plus_margin():
     b = np.zeros((100, 120), bool)
     b[45:60, 50:90] = True
     roi = choose_roi([a, b], margin=5)
-    assert (roi.x, roi.y) == (25, 35)
+    # Union 30…89 × 40…59 grown by 5 is 25…94 × 35…64; the origin moves to even (24, 34), one more
+    # pixel of margin, because the ImageManip crops NV12 on even pixels.
+    assert (roi.x, roi.y) == (24, 34)
     assert roi.x + roi.w >= 95 and roi.y + roi.h >= 65
     assert roi.w % 2 == 0 and roi.h % 2 == 0
 
