@@ -159,16 +159,20 @@ class PendingFile:
 
 
 @contextmanager
-def atomic_file(path: str | os.PathLike, keep_partial: bool = False) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success it replaces ``path`` (see
-    :class:`PendingFile`; on an exception or Ctrl-C ``path`` is left as it was)."""
-    pending = PendingFile(path, keep_partial)
+def _until_done(pending: "PendingFile | PendingDir") -> Iterator[Path]:
+    """Yield where to write; commit on success, abort on an exception or Ctrl-C."""
     try:
         yield pending.tmp
     except BaseException:
         pending.abort()
         raise
     pending.commit()
+
+
+def atomic_file(path: str | os.PathLike, keep_partial: bool = False):
+    """Context manager: a temporary path beside ``path`` that replaces ``path`` on success (see
+    :class:`PendingFile`; on an exception or Ctrl-C ``path`` is left as it was)."""
+    return _until_done(PendingFile(path, keep_partial))
 
 
 def is_recording(folder: Path) -> bool:
@@ -216,17 +220,10 @@ class PendingDir:
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 
-@contextmanager
-def atomic_dir(path: str | os.PathLike, looks_like_ours: Callable[[Path], bool]) -> Iterator[Path]:
-    """Yield a fresh temporary folder beside ``path``; on success it replaces the folder ``path``
-    (see :class:`PendingDir`; on an exception or Ctrl-C the old folder is left as it was)."""
-    pending = PendingDir(path, looks_like_ours)
-    try:
-        yield pending.tmp
-    except BaseException:
-        pending.abort()
-        raise
-    pending.commit()
+def atomic_dir(path: str | os.PathLike, looks_like_ours: Callable[[Path], bool]):
+    """Context manager: a fresh temporary folder beside ``path`` that replaces the folder ``path``
+    on success (see :class:`PendingDir`; on an exception or Ctrl-C the old folder stays)."""
+    return _until_done(PendingDir(path, looks_like_ours))
 
 
 def pending_frames(path: str | os.PathLike) -> PendingFile | PendingDir:
