@@ -117,8 +117,7 @@ def main_run(args: argparse.Namespace) -> int:
         # Same size is not the same model: its coefficients would mean other mouth shapes.
         raise ConfigError(f"{args.mapping} was fitted to another lip model ({mapping.meta['lip_model']}, not "
                           f"{args.model}'s {model.identity()}); re-run 'lipcap calibrate mapping' with this model "
-                          f"(mapping files from lipcap before its identities became machine-independent name "
-                          f"models by an older identity, and need the same)")
+                          f"(mapping files written before identities became machine-independent need it too)")
     extractor = Extractor(calib, n_points=model.n_points, adapt_lighting=not args.fixed_thresholds)
     if extractor.lighting is None and not args.fixed_thresholds:
         print(f"lipcap run: {args.calib} has no lighting reference (written before lighting adaptation); "
@@ -247,7 +246,8 @@ def main_run(args: argparse.Namespace) -> int:
                       f"outliers held {tracker.outliers}, poses clipped {tracker.clamped};{light}"
                       + ("" if follower is None else f" ROI moved by {follower.offset};") + " ms p50/p99: "
                       f"{stages.line()}; capture→sent "
-                      f"p50 {e2e.percentile(50):.1f} p99 {e2e.percentile(99):.1f} ms", file=sys.stderr)
+                      + (f"p50 {e2e.percentile(50):.1f} p99 {e2e.percentile(99):.1f} ms" if len(e2e) else
+                         "none (the link is not up)"), file=sys.stderr)
     except BaseException:
         if pending is not None:
             out.close()
