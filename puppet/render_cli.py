@@ -3,7 +3,6 @@ and ``lipcap character show``: the character's key shapes as a picture."""
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path

@@ -6,10 +6,8 @@ paths with the types of :mod:`lipcap.outputs` (and a test fails when it does not
 import argparse
 import hashlib
 import json
-import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from lipcap import argtypes
