@@ -44,7 +44,10 @@ class TrackerConfig:
     max_jump_sd: float = 3.0
     accept_after: int = 3
     max_residual_px: float = 4.0
-    jump_residual_px: float = 1.0
+    # A jump is "weakly explained" from 2 px of reconstruction error: the speaker's own key shapes
+    # sit at 0.5-2.0 px from a model fitted on speech (lipcap bench motion: at 1 px the closing
+    # step waited two frames), frames the model cannot explain at all at > max_residual_px.
+    jump_residual_px: float = 2.0
     hold_s: float = 0.5
     max_abs_sd: float = 4.0
 

@@ -196,6 +196,18 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
                     "calibrated on the bundled recording first)")
     e2.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     e2.set_defaults(func=_run("lipcap.bench_e2e", "main_bench_e2e"))
+    mo = bsub.add_parser(
+        "motion", help="motion-to-photon: a step of the mouth → the drawn puppet mouth at 50 %% and 90 %%",
+        description="A recording of steps between the speaker's closed and wide-open key shapes goes through "
+        "the whole chain (simulated device, extraction, shape model, temporal filter, mapping, pty link, "
+        "display); for each step, the time from its capture until the mouth the display drew has covered "
+        "50 %% and 90 %% of it.")
+    mo.add_argument("--rate", type=argtypes.rate, default=15.0, help="camera rate, Hz (default 15)")
+    mo.add_argument("--baud", type=argtypes.baud, default=115200)
+    mo.add_argument("--hold", type=argtypes.seconds, default=1.0, help="seconds each shape is held (default 1)")
+    mo.add_argument("--steps", type=argtypes.count, default=6, help="steps (default 6: 3 openings, 3 closings)")
+    mo.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
+    mo.set_defaults(func=_run("lipcap.bench_motion", "main_bench_motion"))
 
 
 def _add_footage(sub: argparse._SubParsersAction) -> None:

@@ -214,3 +214,16 @@ def test_closing_the_display_stops_a_looping_run_cleanly(models, tmp_path):
     assert out.run_stats is not None and out.run_stats["frames"] == len(out.run_lines) > 130
     assert out.run_lines[-1]["frame"] == len(out.run_lines) - 1  # looped frames keep counting
     assert "lipcap run: done" in out.run_stderr
+
+
+def test_bench_motion_measures_each_step_in_the_drawn_pixels(models, tmp_path, capsys):
+    """lipcap bench motion: every step of the mouth is found in the pixels the display drew, with
+    the time it took (figures reported, no timing asserted)."""
+    out = tmp_path / "motion.json"
+    assert main(["bench", "motion", "--steps", "2", "--hold", "0.8", "--json", str(out)]) == 0
+    fig = json.loads(out.read_text())
+    assert [s["direction"] for s in fig["steps"]] == ["opening", "closing"]
+    for s in fig["steps"]:
+        assert abs(s["to_px"] - s["from_px"]) > 10  # the dog's mouth did open and close
+        assert s["ms_to_50"] is not None and 0 <= s["ms_to_50"] <= s["ms_to_90"]
+    assert "camera frames" in capsys.readouterr().out

@@ -24,8 +24,8 @@ def test_tracker_holds_outliers_and_lost_lips():
         p = tr.update(np.array([0.5, -0.2]), t)
         t += 1 / 30
     assert p.state == "tracking"
-    # One wild frame whose contour the model explains only so-so (1.5 px ≥ jump_residual_px).
-    spike = tr.update(np.array([6.0, -0.2]), t, residual_px=1.5)
+    # One wild frame whose contour the model explains only so-so (2.5 px ≥ jump_residual_px).
+    spike = tr.update(np.array([6.0, -0.2]), t, residual_px=2.5)
     assert spike.state == "held" and spike.outlier and spike.alpha[0] < 1.0
     t += 1 / 30
     back = tr.update(np.array([0.5, -0.2]), t)
@@ -34,7 +34,7 @@ def test_tracker_holds_outliers_and_lost_lips():
     states = []
     for _ in range(4):
         t += 1 / 30
-        states.append(tr.update(np.array([4.5, -0.2]), t, residual_px=1.5).state)
+        states.append(tr.update(np.array([4.5, -0.2]), t, residual_px=2.5).state)
     assert states[:2] == ["held", "held"] and states[-1] == "tracking"
     # The same jump explained well by the model (a fast opening) is followed at once.
     t += 1 / 30
