@@ -22,7 +22,7 @@ def main_bench_sim(args: argparse.Namespace) -> int:
             cv2.imwrite(str(Path(tmp) / f"{k:05d}.png"), img)
         print(f"lipcap bench sim — {args.frames} frames 640x400 → ROI 320x240, ImageManip on the host "
               f"in dai.Pipeline(False), timing 'fast'")
-        for ftype in ("BGR888i", "NV12"):
+        for ftype in ("BGR888i", "GRAY8"):  # NV12: refused on the host (heap damage in depthai 3.12.0)
             cfg = PipelineConfig(sensor_size=(640, 400), roi=CropRoi(160, 80, 320, 240),
                                  output_size=(320, 240), frame_type=ftype)
             with SimulatedDevice(tmp, cfg) as dev:

@@ -39,6 +39,12 @@ from lipcap.host.frame_source import iter_frames
 from .recording import open_recording
 
 
+CACHE_BYTES = 512 * 2**20  # decoded frames a looped replay keeps (512 MiB)
+# Output types the host ImageManip of depthai 3.12.0 cannot make safely (found here: NV12 output
+# corrupted the heap within 9 start/stop cycles under glibc's malloc checks; BGR888i, RGB888i and
+# GRAY8 ran 120 cycles clean). Planar types are refused by PipelineConfig itself.
+HOST_BROKEN_TYPES = ("NV12",)
+
 @dataclass(frozen=True)
 class Faults:
     """Named faults the simulated device injects (all off by default)."""
@@ -127,6 +133,11 @@ class SimulatedDevice:
             first = next(f for f in iter_frames(frames_path) if f.image is not None)
             size = (first.image.shape[1], first.image.shape[0])
         self.config = config or PipelineConfig.full_frame(size, fps)
+        if self.config.frame_type in HOST_BROKEN_TYPES:
+            raise ConfigError(f"{self.config.frame_type} output is refused in the simulated graph: depthai 3.12.0's "
+                              "host ImageManip damages the heap when it converts to NV12 (the process then crashes "
+                              "later; scripts/repro_depthai_heap.py --frame-type NV12). Use BGR888i, RGB888i or "
+                              "GRAY8; an OAK converts on the device")
         if size != tuple(self.config.sensor_size):
             raise ConfigError(f"the recording's frames are {size[0]}x{size[1]}, the pipeline's sensor size "
                               f"is {self.config.sensor_size[0]}x{self.config.sensor_size[1]}")
@@ -173,10 +184,19 @@ class SimulatedDevice:
         lap_base = 0  # a looped recording keeps counting frames, as a camera does
         stop = self._halt  # stop() sets it: every wait below ends at once
         self.online.set()
+        # A looped replay decodes each file once: decoding is the simulator's own cost (an OAK does
+        # not pay it) and was a fifth of a 120 Hz run's CPU. Kept while the frames fit in memory.
+        cache: list | None = [] if self.loop else None
+        laps = 0
         try:
             while True:
                 lap_frames = 0
-                for frame in iter_frames(self._frames_path):
+                frames = cache if (laps and cache is not None) else iter_frames(self._frames_path)
+                for frame in frames:
+                    if cache is not None and laps == 0:
+                        cache.append(frame)
+                        if len(cache) * (frame.image.nbytes if frame.image is not None else 0) > CACHE_BYTES:
+                            cache = None  # too long a recording: decode every lap
                     lap_frames = frame.index + 1
                     if stop.is_set() or not node.isRunning():
                         return
@@ -216,6 +236,7 @@ class SimulatedDevice:
                 if not self.loop:
                     return
                 lap_base += lap_frames
+                laps += 1
         finally:
             self.finished.set()
 

@@ -57,19 +57,17 @@ def test_bgr_and_rgb_crops_are_exact(rec, roi):
             assert f.frame_type == ftype
 
 
-def test_gray_exact_and_nv12_close(rec):
+def test_gray_exact_and_nv12_refused_on_the_host(rec):
     originals = [cv2.imread(str(p)) for p in sorted(rec.glob("*.png"))]
     with SimulatedDevice(rec, _config(160, 80, 320, 240, "GRAY8")) as dev:
         frames = _frames(dev)
     for f in frames:
         expect = cv2.cvtColor(originals[f.seq][80:320, 160:480], cv2.COLOR_BGR2GRAY)
         assert np.abs(f.image.astype(int) - expect).max() <= 1
-    with SimulatedDevice(rec, _config(160, 80, 320, 240, "NV12")) as dev:
-        frames = _frames(dev)
-    for f in frames:
-        expect = originals[f.seq][80:320, 160:480].astype(int)
-        diff = np.abs(f.image.astype(int) - expect)
-        assert diff.mean() < 3.0 and np.percentile(diff, 99) < 25  # 4:2:0 chroma round trip
+    # depthai 3.12.0's host ImageManip damages the heap converting to NV12 (README, "The device
+    # side"): the simulator refuses it before building anything; an OAK converts on the device.
+    with pytest.raises(ConfigError, match="NV12 output is refused in the simulated graph"):
+        SimulatedDevice(rec, _config(160, 80, 320, 240, "NV12"))
 
 
 def test_resize_matches_opencv_area_resize_closely(rec):
