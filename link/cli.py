@@ -25,8 +25,6 @@ def now_us() -> int:
 
 
 def main_selftest(args: argparse.Namespace) -> int:
-    if args.rate <= 0 or args.seconds <= 0:
-        raise ConfigError("--rate and --seconds must be positive")
     received: queue.Queue = queue.Queue()
     n = int(round(args.rate * args.seconds))
     with VirtualSerialPair(args.baud) as pair:

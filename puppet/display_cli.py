@@ -152,8 +152,6 @@ def run_window(args, character, state: LiveState, stop: threading.Event) -> int:
 
 def main_display(args: argparse.Namespace) -> int:
     character = Character.load(args.character or default_character_path())
-    if args.hold < 0 or args.ease < 0:
-        raise ConfigError("--hold and --ease must be >= 0 seconds")
     state = LiveState(character, args.link, args.baud, hold_s=args.hold, ease_s=args.ease)
     stop = _stop_event()
     state.receiver.start()

@@ -62,18 +62,19 @@ class FrameSink:
 
     def close(self) -> None:
         """Finish and put the video or folder in place."""
-        if self._writer is not None:
-            self._writer.release()
-            self._writer = None
-        if self._pending is not None:
-            self._pending.commit()
-            self._pending = None
+        self._finish(keep=True)
 
     def abort(self) -> None:
         """Discard what was written; an earlier output at the path is left as it was."""
+        self._finish(keep=False)
+
+    def _finish(self, keep: bool) -> None:
         if self._writer is not None:
             self._writer.release()
             self._writer = None
         if self._pending is not None:
-            self._pending.abort()
+            if keep:
+                self._pending.commit()
+            else:
+                self._pending.abort()
             self._pending = None

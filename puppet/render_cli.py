@@ -3,7 +3,6 @@ and ``lipcap character show``: the character's key shapes as a picture."""
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
@@ -50,8 +49,6 @@ def main_render(args: argparse.Namespace) -> int:
     lines, line_no = [ln for _, ln in numbered], [k for k, _ in numbered]
     character = Character.load(args.character or default_character_path())
     size = parse_size(args.size)
-    if not (math.isfinite(args.fps) and 0 < args.fps <= 1000):
-        raise ConfigError(f"--fps must be a number in (0, 1000], got {args.fps:g}")
     times = [_line_time(ln, k, args.fps) for k, ln in enumerate(lines)]
     back = next((k for k in range(1, len(times)) if times[k] < times[k - 1]), None)
     if back is not None:
