@@ -27,8 +27,11 @@ def calibration_sheet(
     path: str | os.PathLike,
     columns: int = 4,
     max_frames: int = 16,
+    mask_label: str = "hand-made mask",
+    confidence: dict[str, float] | None = None,
 ) -> None:
-    """Write a PNG: each frame's ROI, enlarged, with both mask outlines and its IoU."""
+    """Write a PNG: each frame's ROI, enlarged, with both mask outlines, its IoU and (for automatic
+    masks) the mask's confidence."""
     roi = calib.roi
     scale = max(1, int(round(240 / max(roi.h, 1))))
     tiles = []
@@ -39,7 +42,10 @@ def calibration_sheet(
         tile = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
         _outline(tile, truth, (0, 220, 0), scale)
         _outline(tile, found, (0, 0, 255), scale)
-        cv2.putText(tile, f"{f.name}  IoU {v:.3f}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+        text = f"{f.name}  IoU {v:.3f}"
+        if confidence is not None and f.name in confidence:
+            text += f"  conf {confidence[f.name]:.2f}"
+        cv2.putText(tile, text, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
                     (255, 255, 255), 1, cv2.LINE_AA)
         tiles.append(tile)
     blank = np.zeros_like(tiles[0])
@@ -48,7 +54,7 @@ def calibration_sheet(
     rows = [np.hstack(tiles[i : i + columns]) for i in range(0, len(tiles), columns)]
     sheet = np.vstack(rows)
     legend = np.full((28, sheet.shape[1], 3), 32, np.uint8)
-    cv2.putText(legend, "green: hand-made mask   red: calibrated thresholds + area filter",
+    cv2.putText(legend, f"green: {mask_label}   red: calibrated thresholds + area filter",
                 (6, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
     if not cv2.imwrite(str(path), np.vstack([legend, sheet])):
         raise OSError(f"could not write {path}")

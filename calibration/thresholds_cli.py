@@ -3,16 +3,82 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
-from lipcap.outputs import atomic_file
+import cv2
+from tqdm import tqdm
 
+from lipcap.errors import ConfigError
+from lipcap.host.frame_source import list_images, read_image
+from lipcap.outputs import atomic_dir, atomic_file
+
+from .auto_masks import auto_lip_masks
 from .dataset import load_labelled
-from .thresholds import calibrate_thresholds
+from .thresholds import LabelledFrame, calibrate_thresholds
+
+# Frames whose masks are less sure than this are left out of the calibration.
+MIN_CONFIDENCE = 0.5
+
+
+def evenly_spaced(n_items: int, n_wanted: int) -> list[int]:
+    """Indices of ``n_wanted`` items spread evenly over ``n_items`` (all when there are fewer)."""
+    if n_items <= n_wanted:
+        return list(range(n_items))
+    return sorted({int(round(k * (n_items - 1) / (n_wanted - 1))) for k in range(n_wanted)}) if n_wanted > 1 else [0]
+
+
+def auto_labelled(names, images, notes=None):
+    """Frames with automatic masks: (kept LabelledFrames, AutoMasks of all given frames).
+
+    Frames whose confidence is below :data:`MIN_CONFIDENCE` are left out (each named in ``notes``).
+    Raises :class:`~lipcap.calibration.auto_masks.NoLipsError` when none is left.
+    """
+    from .auto_masks import NoLipsError
+
+    found = auto_lip_masks(images)
+    kept = [LabelledFrame(n, img, m) for n, img, m, c in zip(names, images, found.masks, found.confidence)
+            if c >= MIN_CONFIDENCE]
+    dropped = [f"{n} ({c:.2f})" for n, c in zip(names, found.confidence) if c < MIN_CONFIDENCE]
+    if notes is not None and dropped:
+        notes.append(f"left out, confidence below {MIN_CONFIDENCE}: " + ", ".join(dropped))
+    if not kept:
+        raise NoLipsError(f"no frame's lips were found with confidence ≥ {MIN_CONFIDENCE} "
+                          f"(best {max(found.confidence):.2f}); paint masks and use --masks")
+    return kept, found
+
+
+def _auto_frames(args: argparse.Namespace):
+    files = list_images(args.frames)
+    idx = evenly_spaced(len(files), args.auto_frames)
+    images = [read_image(files[k]) for k in tqdm(idx, desc="frames", unit="frame", file=sys.stderr, disable=None)]
+    names = [files[k].name for k in idx]
+    print(f"finding lips automatically in {len(idx)} of {len(files)} frames …", file=sys.stderr)
+    notes: list[str] = []
+    frames, found = auto_labelled(names, images, notes)
+    print(f"{'frame':<28} confidence  d'")
+    for n, c, d in zip(names, found.confidence, found.separation):
+        print(f"{n:<28} {c:10.2f}  {d:.2f}")
+    for n in notes:
+        print(n)
+    if args.masks_out:
+        with atomic_dir(args.masks_out, looks_like_ours=lambda d: all(p.suffix == ".png" for p in d.iterdir())) as d:
+            for f in frames:
+                if not cv2.imwrite(str(d / f"{Path(f.name).stem}.png"), f.mask.astype("uint8") * 255):
+                    raise OSError(f"could not write a mask into {d}")
+        print(f"wrote {len(frames)} masks to {args.masks_out} (fix any in an image editor, then rerun "
+              f"with --masks {args.masks_out})", file=sys.stderr)
+    return frames, dict(zip(names, found.confidence))
 
 
 def main_thresholds(args: argparse.Namespace) -> int:
-    frames = load_labelled(args.frames, args.masks)
-    print(f"calibrating on {len(frames)} labelled frames …", file=sys.stderr)
+    if not args.auto and args.masks_out:
+        raise ConfigError("--masks-out goes with --auto (the masks of --masks are already files)")
+    confidence = None
+    if args.auto:
+        frames, confidence = _auto_frames(args)
+    else:
+        frames = load_labelled(args.frames, args.masks)
+    print(f"calibrating on {len(frames)} {'automatically ' if args.auto else ''}labelled frames …", file=sys.stderr)
     result = calibrate_thresholds(frames, margin=args.margin, source=str(args.frames))
     calib = result.calibration
     t = calib.thresholds
@@ -36,6 +102,8 @@ def main_thresholds(args: argparse.Namespace) -> int:
         from .report import calibration_sheet
 
         with atomic_file(args.report) as tmp:
-            calibration_sheet(frames, calib, result.per_frame_iou, tmp)
+            calibration_sheet(frames, calib, result.per_frame_iou, tmp,
+                              mask_label="automatic mask" if args.auto else "hand-made mask",
+                              confidence=confidence)
         print(f"wrote {args.report}", file=sys.stderr)
     return 0

@@ -57,16 +57,28 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     csub = p.add_subparsers(dest="calib_cmd", metavar="STEP", required=True)
     t = csub.add_parser(
         "thresholds",
-        help="HSI thresholds, area threshold and ROI from labelled masks",
+        help="HSI thresholds, area threshold and ROI from lip masks (painted, or found with --auto)",
         description="Choose HSI thresholds, an area threshold and an ROI that best reproduce "
-        "hand-made lip masks; print the IoU per frame; write a versioned calibration JSON.",
+        "lip masks; print the IoU per frame; write a versioned calibration JSON. The masks are "
+        "hand-made (--masks) or found automatically (--auto: the frame border is skin, the lips "
+        "near the middle; see calibration/auto_masks.py).",
     )
     t.add_argument("frames", type=InputPath, help="folder of images")
-    t.add_argument("--masks", type=InputPath, required=True,
-                   help="folder of binary PNG masks with the frames' file stems (white = lip)")
+    how = t.add_mutually_exclusive_group(required=True)
+    how.add_argument("--masks", type=InputPath,
+                     help="folder of binary PNG masks with the frames' file stems (white = lip)")
+    how.add_argument("--auto", action="store_true",
+                     help="find the lip masks automatically (no painting); refuses when no "
+                     "lip-coloured region unlike the skin exists")
+    t.add_argument("--auto-frames", type=argtypes.count, default=24,
+                   help="with --auto: frames used, evenly spaced over the folder (default 24)")
+    t.add_argument("--masks-out", type=OutputDir,
+                   help="with --auto: write the masks used (PNG, the frames' stems) to fix by hand "
+                   "and rerun with --masks")
     t.add_argument("--out", type=OutputFile, required=True, help="calibration JSON to write")
     t.add_argument("--margin", type=argtypes.pixels, default=16, help="ROI margin around the masks' union, px")
-    t.add_argument("--report", type=OutputFile, help="optional PNG: frames with true and calibrated masks")
+    t.add_argument("--report", type=OutputFile,
+                   help="optional PNG: frames with their masks and the calibrated thresholds' masks")
     t.set_defaults(func=_run("lipcap.calibration.thresholds_cli", "main_thresholds"))
     s = csub.add_parser(
         "shape",
@@ -196,6 +208,13 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
                     "calibrated on the bundled recording first)")
     e2.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     e2.set_defaults(func=_run("lipcap.bench_e2e", "main_bench_e2e"))
+    am = bsub.add_parser("automasks", help="automatic lip masks vs true and hand-drawn masks",
+                         description="IoU of automatic lip masks against the true masks of synthetic "
+                         "subjects and the hand-drawn masks of the real py-feat clip, and the contour error "
+                         "of thresholds calibrated from each.")
+    am.add_argument("--no-footage", action="store_true", help="synthetic subjects only (no download)")
+    am.add_argument("--cache", help="footage cache folder (default $LIPCAP_CACHE or ~/.cache/lipcap)")
+    am.set_defaults(func=_run("lipcap.calibration.bench_automasks", "main_bench_automasks"))
     mo = bsub.add_parser(
         "motion", help="motion-to-photon: a step of the mouth → the drawn puppet mouth at 50 %% and 90 %%",
         description="A recording of steps between the speaker's closed and wide-open key shapes goes through "
