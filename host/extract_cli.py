@@ -54,6 +54,9 @@ def _sequence(path: str, fps: float | None) -> tuple[Path, float]:
 
 
 def main_extract(args: argparse.Namespace) -> int:
+    from lipcap.profile import apply_profile
+
+    apply_profile(args, required=("calib",))
     calib = LipCalibration.load(args.calib)
     model = LipShapeModel.load(args.model) if args.model else None
     if model is not None and model.n_points != args.points:

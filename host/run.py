@@ -107,6 +107,9 @@ def run_summary(n, found, at_edge, dropped, light_limited, elapsed_s, source, tr
 
 
 def main_run(args: argparse.Namespace) -> int:
+    from lipcap.profile import apply_profile
+
+    apply_profile(args, required=("calib", "model"))
     calib = LipCalibration.load(args.calib)
     model = LipShapeModel.load(args.model)
     mapping = Mapping.load(args.mapping) if args.mapping else None

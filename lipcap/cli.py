@@ -34,8 +34,10 @@ def _add_extract(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("input", type=InputPath,
                    help="folder of images (sorted by name), a video file or a lipcap recording")
-    p.add_argument("--calib", type=InputPath, required=True,
-                   help="calibration JSON from 'lipcap calibrate thresholds'")
+    p.add_argument("--calib", type=InputPath,
+                   help="calibration JSON from 'lipcap calibrate thresholds' (or --profile)")
+    p.add_argument("--profile", type=InputPath,
+                   help="speaker profile from 'lipcap enroll': its calibration and lip model")
     p.add_argument("--out", type=OutputFile, required=True, help="output JSON-lines file")
     p.add_argument("--points", type=argtypes.count, default=200, help="contour points N (even, default 200)")
     p.add_argument("--model", type=InputPath,
@@ -121,6 +123,36 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     m.set_defaults(func=_run("lipcap.calibration.mapping_cli", "main_mapping"))
 
 
+def _add_enroll(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "enroll", help="a speaker profile from one prompted session (no masks to paint)",
+        description="Enrol a speaker: record (OAK, or a simulated device with --live) or read (sim:REC) a "
+        "session that follows the schedule (default: 2 s rest, 3 s each of closed, open, clenched, e, "
+        "then 10 s of free speech), then automatic lip masks → thresholds and lighting → lip PCA → "
+        "key shapes from their prompted steps → E_map onto the character, written as one profile folder. "
+        "A live session is kept as a lipcap recording beside the profile (PROFILE.session), so "
+        "'lipcap enroll --source sim:PROFILE.session' reproduces the enrolment offline.")
+    p.add_argument("--source", type=source_input, required=True,
+                   help="oak, oak:<device id or IP> (live, prompted), or sim:RECORDING (a recorded session)")
+    p.add_argument("--out", type=OutputDir, required=True, help="profile folder to write")
+    p.add_argument("--character", type=InputPath, help="character file (default: the bundled dog)")
+    p.add_argument("--schedule", type=InputPath,
+                   help="schedule JSON (default: the recording's own, else the default schedule)")
+    p.add_argument("--speaker", help="a name or code for the speaker, kept in the profile")
+    p.add_argument("--live", action="store_true",
+                   help="with sim:REC: play it through the simulated device in real time, prompting and "
+                   "recording as with an OAK")
+    p.add_argument("--fps", type=argtypes.rate, default=30.0, help="OAK camera rate (default 30)")
+    p.set_defaults(func=_run("lipcap.calibration.enroll_cli", "main_enroll"))
+    pr = sub.add_parser("profile", help="inspect speaker profiles", description="Speaker profiles.")
+    psub = pr.add_subparsers(dest="profile_cmd", metavar="WHAT", required=True)
+    show = psub.add_parser("show", help="what a profile holds and how good its enrolment was",
+                           description="Print a profile's speaker, character, lip model, session and "
+                           "enrolment figures.")
+    show.add_argument("profile", type=InputPath, help="profile folder")
+    show.set_defaults(func=_run("lipcap.calibration.enroll_cli", "main_profile_show"))
+
+
 def _add_synth(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "synth",
@@ -135,6 +167,13 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--size", default="320x240", help="frame size WxH (default 320x240)")
     p.add_argument("--fps", type=argtypes.rate, default=15.0)
     p.add_argument("--format", choices=["png", "jpg"], default="png", help="frame file format")
+    p.add_argument("--subject", type=argtypes.seed, default=0,
+                   help="synthetic speaker: skin and lip colours (0 = the nominal one)")
+    p.add_argument("--schedule", metavar="default|FILE",
+                   help="write an enrolment session that follows this schedule (see 'lipcap enroll'); "
+                   "--frames is then the schedule's length")
+    p.add_argument("--bad", choices=["never-opened", "lost-during-e"],
+                   help="with --schedule: spoil the session this way (for enrolment error tests)")
     p.set_defaults(func=_run("lipcap.hil_sim.synth_cli", "main_synth"))
 
 
@@ -215,6 +254,13 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     am.add_argument("--no-footage", action="store_true", help="synthetic subjects only (no download)")
     am.add_argument("--cache", help="footage cache folder (default $LIPCAP_CACHE or ~/.cache/lipcap)")
     am.set_defaults(func=_run("lipcap.calibration.bench_automasks", "main_bench_automasks"))
+    en = bsub.add_parser("enroll", help="enrolment from simulated sessions vs the truth",
+                         description="Enrol synthetic speakers from sessions that follow the default "
+                         "schedule; print how well the coefficients explain the true jaw on another stretch "
+                         "(R²) and the mapping's key residuals beside those of hand-chosen key frames.")
+    en.add_argument("--subjects", type=argtypes.seed, nargs="+", default=[1, 2], help="synthetic speakers")
+    en.add_argument("--frames", type=argtypes.count, default=200, help="test frames per speaker")
+    en.set_defaults(func=_run("lipcap.calibration.bench_enroll", "main_bench_enroll"))
     mo = bsub.add_parser(
         "motion", help="motion-to-photon: a step of the mouth → the drawn puppet mouth at 50 %% and 90 %%",
         description="A recording of steps between the speaker's closed and wide-open key shapes goes through "
@@ -380,8 +426,10 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         "cleanly (the display is told).")
     p.add_argument("--source", type=source_input, required=True,
                    help="sim:RECORDING, oak or oak:<device id or IP>")
-    p.add_argument("--calib", type=InputPath, required=True)
-    p.add_argument("--model", type=InputPath, required=True, help="lip shape model")
+    p.add_argument("--profile", type=InputPath,
+                   help="speaker profile from 'lipcap enroll' (in place of --calib/--model/--mapping)")
+    p.add_argument("--calib", type=InputPath, help="threshold calibration (or --profile)")
+    p.add_argument("--model", type=InputPath, help="lip shape model (or --profile)")
     p.add_argument("--mapping", type=InputPath,
                    help="mapping onto the character (else lip coefficients are sent)")
     p.add_argument("--link", help="serial URL or path for the display")
@@ -452,7 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true",
                         help="show the full traceback of an error (also: LIPCAP_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for add in (_add_demo, _add_extract, _add_calibrate, _add_synth, _add_bench, _add_footage, _add_link,
+    for add in (_add_demo, _add_extract, _add_calibrate, _add_enroll, _add_synth, _add_bench, _add_footage, _add_link,
                 _add_puppet, _add_device, _add_run):
         add(sub)
     return parser

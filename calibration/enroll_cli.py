@@ -1,0 +1,187 @@
+"""``lipcap enroll``: a speaker profile from one prompted session (see :mod:`.enroll`)."""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from lipcap import __version__
+from lipcap.errors import DatasetError
+from lipcap.outputs import atomic_dir, is_recording
+from lipcap.profile import FILES, is_profile, write_profile_json
+
+from .enroll import Enrolment, enroll
+from .schedule import Schedule, load_schedule, schedule_json
+
+
+def _bar(it, total, desc):
+    return tqdm(it, total=total, desc=desc, unit="frame", file=sys.stderr, disable=None)
+
+
+def session_path(profile: Path) -> Path:
+    """Where a live session is recorded: beside the profile, ``<profile>.session``."""
+    return profile.with_name(profile.name + ".session")
+
+
+def record_session(source, schedule: Schedule, out: Path, fps: float, prompt=print) -> None:
+    """Record a live session into the recording folder ``out``, prompting each step.
+
+    Frames are placed on the schedule's clock by their timestamps: slot ``j`` (time ``j / fps``
+    from the first frame) holds the latest frame taken by then, so a dropped frame repeats the
+    one before and the steps stay where the speaker was prompted.
+    """
+    need = schedule.windows(fps)[-1][2]
+    (out / "frames").mkdir(parents=True)
+    source.start()
+    try:
+        first = source.get(timeout=10.0)
+        if first is None:
+            raise DatasetError(f"{source.name}: no frame within 10 s; is the camera connected?")
+        t0, slot, last_step, frame = first.timestamp_s, 0, None, first
+        while slot < need:
+            t = frame.timestamp_s - t0
+            while slot < need and slot / fps <= t:
+                cv2.imwrite(str(out / "frames" / f"{slot:06d}.jpg"), frame.image, [cv2.IMWRITE_JPEG_QUALITY, 95])
+                slot += 1
+            now = schedule.step_at(t)
+            if now is not None and now[0] is not last_step:
+                last_step = now[0]
+                prompt(f"[{now[0].name}] {now[0].prompt or now[0].name} — {now[0].seconds:g} s")
+            if slot >= need:
+                break
+            nxt = source.get(timeout=5.0)
+            if nxt is None:
+                raise DatasetError(f"{source.name}: frames stopped {t:.1f} s into the session (cable?); "
+                                   "nothing was kept, redo the session")
+            frame = nxt
+    finally:
+        source.stop()
+    from lipcap.hil_sim.recording import write_metadata
+    import json
+
+    h, w = first.image.shape[:2]
+    write_metadata(out, fps, (w, h), source=f"lipcap enroll ({source.name})",
+                   schedule=json.loads(schedule_json(schedule)))
+
+
+def _open_live(text: str, size: tuple[int, int], fps: float):
+    from lipcap.firmware_pipeline.config import PipelineConfig
+    from lipcap.host.oak_source import OakSource, parse_source
+
+    kind, where = parse_source(text)
+    if kind == "sim":
+        from lipcap.hil_sim.recording import open_recording
+        from lipcap.hil_sim.sim_device import SimulatedDevice
+
+        rec = open_recording(where)
+        config = PipelineConfig.full_frame(tuple(rec.meta["frame_size"]), rec.fps)
+        return SimulatedDevice(where, config, timing="recorded"), rec.fps
+    return OakSource(PipelineConfig.full_frame(size, fps), where), fps
+
+
+def _figures(out: Path, e: Enrolment, images, character) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lipcap.overlay import overlay
+
+    fps = e.report["fps"]
+    t = np.arange(len(e.coefficients)) / fps
+    fig, ax = plt.subplots(figsize=(11, 3.6), constrained_layout=True)
+    for (step, a, b), shade in zip(e.windows, [0.93, 0.85] * len(e.windows)):
+        ax.axvspan(a / fps, b / fps, color=str(shade), lw=0)
+        ax.text((a + b) / 2 / fps, 1.0, step.name, ha="center", va="top", transform=ax.get_xaxis_transform())
+    for i in range(e.coefficients.shape[1]):
+        ax.plot(t, e.coefficients[:, i], lw=1.1, label=f"α{i + 1}")
+    for key, frames in e.key_frames.items():
+        ax.plot(np.array(frames) / fps, e.coefficients[frames, 0], "k.", ms=5)
+    ax.set_xlabel("session time (s)")
+    ax.set_ylabel("lip coefficients (SD)")
+    ax.set_title("enrolment: steps shaded, key frames chosen marked ·")
+    ax.legend(ncol=4, fontsize=8, loc="lower right")
+    fig.savefig(out / "enrolment.png", dpi=90)
+    plt.close(fig)
+    from lipcap.host.extract import Extractor
+
+    ext = Extractor(e.calibration)
+    tiles = []
+    for key in character.key_names:
+        k = e.key_frames[key][len(e.key_frames[key]) // 2]
+        res = ext(images[k])
+        tiles.append(overlay(images[k], res.contour if res.found else None, scale=1, label=f"{key}: frame {k}"))
+    cv2.imwrite(str(out / "key_frames.png"), np.hstack(tiles))
+
+
+def write_profile(out: Path, e: Enrolment, images, character, session: str, speaker: str | None,
+                  schedule: Schedule) -> None:
+    e.calibration.save(out / FILES["calib"])
+    e.model.save(out / FILES["model"])
+    e.mapping.save(out / FILES["mapping"])
+    (out / "masks").mkdir()
+    for k, m in zip(e.mask_frames, e.masks.masks):
+        cv2.imwrite(str(out / "masks" / f"{k:06d}.png"), m.astype(np.uint8) * 255)
+    (out / "schedule.json").write_text(schedule_json(schedule))
+    _figures(out, e, images, character)
+    write_profile_json(out, lipcap_version=__version__, created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                       speaker=speaker, session=session,
+                       character={"name": character.name, "identity": character.identity()},
+                       lip_model=e.model.identity(), files=FILES, enrolment=e.report)
+
+
+def main_enroll(args: argparse.Namespace) -> int:
+    from lipcap.hil_sim.recording import open_recording
+    from lipcap.host.frame_source import list_images, read_image
+    from lipcap.host.oak_source import parse_source
+    from lipcap.puppet.character import Character, default_character_path
+
+    character = Character.load(args.character or default_character_path())
+    kind, where = parse_source(args.source)
+    out = Path(args.out)
+    if kind == "oak" or args.live:
+        schedule = load_schedule(args.schedule)
+        source, fps = _open_live(args.source, (640, 480), args.fps)
+        rec_dir = session_path(out)
+        print(f"recording the session into {rec_dir}: follow the prompts ({schedule.seconds:g} s)", file=sys.stderr)
+        with atomic_dir(rec_dir, looks_like_ours=is_recording) as tmp:
+            record_session(source, schedule, tmp, fps, prompt=lambda s: print(s, file=sys.stderr, flush=True))
+        where = str(rec_dir)
+    rec = open_recording(where)
+    if args.schedule is None and "schedule" in rec.meta:
+        from lipcap.typedconfig import from_dict
+
+        data = {k: v for k, v in rec.meta["schedule"].items() if k not in ("format", "version")}
+        schedule = from_dict(Schedule, data, where=f"{where}/recording.json schedule")
+    else:
+        schedule = load_schedule(args.schedule)
+    files = list_images(rec.frames_dir)
+    images = [read_image(p) for p in _bar(files, len(files), "frames")]
+    t = time.monotonic()
+    e = enroll(images, rec.fps, schedule, character, source=str(rec.path), progress=_bar)
+    with atomic_dir(out, looks_like_ours=is_profile) as tmp:
+        write_profile(tmp, e, images, character, str(rec.path), args.speaker, schedule)
+    r = e.report
+    print(f"enrolled from {len(images)} frames in {time.monotonic() - t:.1f} s: masks "
+          f"{r['mask_frames_used']}/{r['mask_frames']} (lowest confidence {r['mask_confidence_min']}), "
+          f"thresholds IoU {r['calibration_mean_iou']}, lips found {100 * r['lips_found_share']:.1f} %, "
+          f"lip model " + ", ".join(f"{100 * v:.1f} %" for v in r["lip_model_explained_variance"])
+          + f"; key residuals (SD) {r['mapping_key_residual_sd']}")
+    print(f"wrote {out}/ (profile.json, {', '.join(FILES.values())}, masks/, enrolment.png, key_frames.png)",
+          file=sys.stderr)
+    return 0
+
+
+def main_profile_show(args: argparse.Namespace) -> int:
+    from lipcap.profile import describe, load_profile
+
+    print(describe(load_profile(args.profile)))
+    return 0
+
+
