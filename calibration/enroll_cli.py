@@ -33,8 +33,8 @@ def record_session(source, schedule: Schedule, out: Path, fps: float, prompt=pri
     """Record a live session into the recording folder ``out``, prompting each step.
 
     Frames are placed on the schedule's clock by their timestamps: slot ``j`` (time ``j / fps``
-    from the first frame) holds the latest frame taken by then, so a dropped frame repeats the
-    one before and the steps stay where the speaker was prompted.
+    from the first frame) holds the latest frame taken by half a frame after it, so a dropped
+    frame repeats the one before and the steps stay where the speaker was prompted.
     """
     need = schedule.windows(fps)[-1][2]
     (out / "frames").mkdir(parents=True)
@@ -46,7 +46,7 @@ def record_session(source, schedule: Schedule, out: Path, fps: float, prompt=pri
         t0, slot, last_step, frame = first.timestamp_s, 0, None, first
         while slot < need:
             t = frame.timestamp_s - t0
-            while slot < need and slot / fps <= t:
+            while slot < need and (slot - 0.5) / fps <= t:  # half a frame early: the clock jitters
                 cv2.imwrite(str(out / "frames" / f"{slot:06d}.jpg"), frame.image, [cv2.IMWRITE_JPEG_QUALITY, 95])
                 slot += 1
             now = schedule.step_at(t)

@@ -476,6 +476,8 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", type=OutputDir, default="lipcap-demo", help="output folder (default ./lipcap-demo)")
     p.add_argument("--recording", type=InputPath, help="a recording folder instead of the bundled one")
+    p.add_argument("--profile", type=InputPath,
+                   help="a speaker profile from 'lipcap enroll': skip calibration, run live with it")
     p.add_argument("--headless", action="store_true",
                    help="render headless and write the video even when a screen is available")
     p.set_defaults(func=_run("lipcap.demo", "main_demo"))

@@ -1,9 +1,11 @@
 """``lipcap demo``: the embedded default, the whole product on the bundled recording, no OAK.
 
 1. **Calibrate** from the recording (what a user does once per speaker): thresholds from
-   a dozen of its lip masks, the lip shape model from every frame's contour (contour
+   automatic lip masks of a dozen frames (no painting; their IoU against the recording's
+   true masks is printed), the lip shape model from every frame's contour (contour
    error scored against the true outlines on the frames not used for calibration), the
-   mapping onto the bundled dog from the recording's key frames.
+   mapping onto the bundled dog from the recording's key frames. With ``--profile`` (from
+   ``lipcap enroll``) this step is skipped and the profile drives the run.
 2. **Run live**: the simulated device plays the recording through its DepthAI graph into
    ``lipcap run``, which sends the dog's coefficients over a pty serial link at 115200
    baud to ``lipcap display`` in another process (:func:`lipcap.live.run_chain`). With
@@ -29,11 +31,12 @@ from lipcap.calibration.dataset import read_mask
 from lipcap.calibration.mapping import fit_mapping, key_frame_coefficients
 from lipcap.calibration.shape import fit_shape_model
 from lipcap.calibration.shape_report import shape_report
-from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
+from lipcap.calibration.thresholds import calibrate_thresholds
+from lipcap.calibration.thresholds_cli import auto_labelled
 from lipcap.hil_sim.recording import bundled_recording, open_recording
 from lipcap.host.extract import Extractor
 from lipcap.host.frame_source import iter_frames, list_images, read_image
-from lipcap.host.metrics import contour_error
+from lipcap.host.metrics import contour_error, mask_iou
 from lipcap.live import CALIB, LIP_MODEL, MAPPING, drawn_frames, opening_pairs, run_chain
 from lipcap.outputs import atomic_dir
 from lipcap.puppet.character import Character, default_character_path
@@ -45,11 +48,14 @@ LIP_COMPONENTS = 3
 
 
 def _calibrate(rec, files):
+    """Thresholds from automatic masks of a dozen frames (no painting), and the masks' IoU against
+    the recording's true masks where it has them."""
     step = max(1, len(files) // CALIBRATION_FRAMES)
     idx = sorted(set(range(0, len(files), step)[:CALIBRATION_FRAMES]))
-    samples = [LabelledFrame(files[k].name, read_image(files[k]),
-                             read_mask(rec.masks_dir / f"{files[k].stem}.png")) for k in idx]
-    return calibrate_thresholds(samples, source=str(rec.path)), set(idx)
+    samples, _ = auto_labelled([files[k].name for k in idx], [read_image(files[k]) for k in idx])
+    ious = [mask_iou(f.mask, read_mask(rec.masks_dir / f"{Path(f.name).stem}.png")) for f in samples
+            if (rec.masks_dir / f"{Path(f.name).stem}.png").is_file()]
+    return calibrate_thresholds(samples, source=str(rec.path)), set(idx), ious
 
 
 def _fit_mapping(rec, extractor, model, character):
@@ -142,10 +148,12 @@ def calibrate_from_recording(rec, out: Path):
     and key frames; writes calib.json, lip_model.npz, mapping.json and figures into ``out``.
     Returns (model, mapping or None, a dict of figures for the summary)."""
     files, truth, opening = _truth(rec)
-    result, calib_idx = _calibrate(rec, files)
+    result, calib_idx, auto_ious = _calibrate(rec, files)
     calib = result.calibration
     calib.save(out / CALIB)
-    print(f"calibrated on {len(calib_idx)} frames: mean IoU {calib.mean_iou:.3f}", file=sys.stderr)
+    print(f"calibrated on {len(calib_idx)} frames with automatic masks"
+          + (f" (IoU against the true masks: mean {np.mean(auto_ious):.3f}, min {np.min(auto_ious):.3f})"
+             if auto_ious else "") + f"; thresholds reproduce them with mean IoU {calib.mean_iou:.3f}", file=sys.stderr)
     extractor = Extractor(calib)
     results, errors, sheet = [], [], []
     for frame in tqdm(iter_frames(rec.frames_dir), total=len(files), unit="frame",
@@ -184,6 +192,7 @@ def calibrate_from_recording(rec, out: Path):
     e = np.asarray(errors)
     figures = {
         "calibration_frames": len(calib_idx),
+        "auto_mask_iou_vs_true": {"mean": _r(np.mean(auto_ious)), "min": _r(np.min(auto_ious))} if auto_ious else None,
         "calibration_mean_iou": round(float(calib.mean_iou), 4),
         "lighting_follows": None if calib.lighting is None else
         [round(1 / calib.lighting.gain_max, 3), round(1 / calib.lighting.gain_min, 3)],
@@ -225,7 +234,16 @@ def main_demo(args: argparse.Namespace) -> int:
 
 def _demo(args: argparse.Namespace, rec, out: Path) -> dict:
     files, truth, opening = _truth(rec)
-    model, mapping, figures = calibrate_from_recording(rec, out)
+    models = out
+    if args.profile:
+        from lipcap.host.mapping import Mapping
+        from lipcap.profile import load_profile
+
+        prof = load_profile(args.profile)
+        models, mapping = prof.path, Mapping.load(prof.mapping)
+        figures = {"profile": str(prof.path), **prof.meta.get("enrolment", {})}
+    else:
+        model, mapping, figures = calibrate_from_recording(rec, out)
     summary = {"recording": str(rec.path), "frames": len(files), "calibration": figures}
     if mapping is None:
         summary["live"] = "skipped: the recording has no key frames to map the dog from"
@@ -238,12 +256,12 @@ def _demo(args: argparse.Namespace, rec, out: Path) -> dict:
         print(f"live: simulated device → lipcap run → pty serial 115200 baud → lipcap display "
               f"({'headless' if headless else 'window'}) …", file=sys.stderr)
         if headless:
-            live = run_chain(out, live_dir, rec.path, run_args=["--contours"],
+            live = run_chain(models, live_dir, rec.path, run_args=["--contours"],
                              display_args=["--pace", "message", "--fps", f"{display_fps:g}", "--size", "640x480",
                                            "--out", str(live_dir / "frames")])
         else:  # the recording plays in a loop until the window is closed
             print("the puppet window is open: close it (or press Esc) to finish", file=sys.stderr)
-            live = run_chain(out, live_dir, rec.path, run_args=["--loop"], display_args=["--fps", "60"],
+            live = run_chain(models, live_dir, rec.path, run_args=["--loop"], display_args=["--fps", "60"],
                              headless=False, until="display", timeout_s=24 * 3600)
         summary["live"] = _live_figures(live, opening, display_fps, headless)
         if headless:
@@ -282,12 +300,19 @@ def _live_figures(live, opening, display_fps: float, headless: bool) -> dict:
 
 def _print_summary(out: Path, summary: dict) -> None:
     c = summary["calibration"]
-    print(f"calibration: {c['calibration_frames']} masked frames (IoU {c['calibration_mean_iou']}); contour "
-          f"error on {c['scored_frames']} held-out frames median {c['contour_error_px']['median']} px, p95 "
-          f"{c['contour_error_px']['p95']} px; lip model explains "
-          + ", ".join(f"{100 * v:.1f} %" for v in c["lip_model_explained_variance"])
-          + (f"; dog's first coefficient vs true opening r = {c['pearson_r_dog_jaw_vs_true_opening']:.3f}"
-             if "pearson_r_dog_jaw_vs_true_opening" in c else ""))
+    if "profile" in c:
+        print(f"calibration: the profile {c['profile']} (enrolled from {c.get('frames')} frames; lips found in "
+              f"{100 * c.get('lips_found_share', 0):.1f} %, key residuals {c.get('mapping_key_residual_sd')} SD)")
+    else:
+        am = c.get("auto_mask_iou_vs_true")
+        print(f"calibration: automatic lip masks on {c['calibration_frames']} frames"
+              + (f" (IoU against the true masks mean {am['mean']}, min {am['min']})" if am else "")
+              + f", thresholds reproduce them with IoU {c['calibration_mean_iou']}; contour "
+              f"error on {c['scored_frames']} held-out frames median {c['contour_error_px']['median']} px, p95 "
+              f"{c['contour_error_px']['p95']} px; lip model explains "
+              + ", ".join(f"{100 * v:.1f} %" for v in c["lip_model_explained_variance"])
+              + (f"; dog's first coefficient vs true opening r = {c['pearson_r_dog_jaw_vs_true_opening']:.3f}"
+                 if "pearson_r_dog_jaw_vs_true_opening" in c else ""))
     live = summary["live"]
     if isinstance(live, dict):
         cs, cp = live["capture_to_sent_ms"] or {}, live["capture_to_pixels_ms"]
@@ -301,6 +326,6 @@ def _print_summary(out: Path, summary: dict) -> None:
                   f"Pearson r = {live['pearson_r_rendered_mouth_vs_true_opening']:.3f}")
         if "side_by_side_frames" in live:
             print(f"wrote {out / 'side_by_side.mp4'} ({live['side_by_side_frames']} frames: input | puppet)")
-    print(f"wrote {out}/summary.json, calib.json, lip_model.npz, mapping.json, overlay.png, coefficients.png, "
-          f"lip_model.png" + (", live/ (run.jsonl, run_stats.json, display.jsonl, frames/)"
+    models = "" if "profile" in c else ", calib.json, lip_model.npz, mapping.json, overlay.png, coefficients.png, lip_model.png"
+    print(f"wrote {out}/summary.json{models}" + (", live/ (run.jsonl, run_stats.json, display.jsonl, frames/)"
                               if isinstance(live, dict) else ""))

@@ -28,6 +28,10 @@ def sub_required(parser):
             continue
         value = list(a.choices)[0] if a.choices else ("1" if a.type in argtypes.NUMBER_TYPES else "x=1")
         argv += [a.option_strings[-1], value] if a.option_strings else [value]
+    for group in parser._mutually_exclusive_groups:  # one of them is required: a flag if there is one
+        if group.required:
+            a = min(group._group_actions, key=lambda a: a.nargs != 0)
+            argv += [a.option_strings[-1]] if a.nargs == 0 else [a.option_strings[-1], "x=1"]
     return argv
 
 

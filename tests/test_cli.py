@@ -17,7 +17,8 @@ COMMANDS = [[], ["demo"], ["extract"], ["calibrate"], ["calibrate", "thresholds"
             ["bench", "link"], ["bench", "tracker"], ["bench", "motion"], ["link"], ["link", "selftest"], ["link", "encode"], ["link", "decode"],
             ["calibrate", "shape"], ["calibrate", "mapping"], ["bench", "display"], ["display"], ["render"],
             ["character"], ["character", "show"], ["pipeline"], ["pipeline", "show"], ["replay"],
-            ["bench", "sim"], ["bench", "e2e"], ["record"], ["run"]]
+            ["bench", "sim"], ["bench", "e2e"], ["bench", "automasks"], ["bench", "enroll"], ["record"], ["run"],
+            ["enroll"], ["profile"], ["profile", "show"]]
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "lipcap")

@@ -187,3 +187,29 @@ def test_mixed_profile_is_refused(profile, tmp_path):
     (broken / "calib.json").unlink()
     with pytest.raises(FileFormatError, match="lacks calib.json"):
         load_profile(broken)
+
+
+def test_live_enrolment_records_the_session_beside_the_profile(tmp_path):
+    """The live path (prompts, recording on the schedule's clock) through the simulated device."""
+    sched = tmp_path / "short.json"
+    sched.write_text(json.dumps({"format": "lipcap.schedule", "version": 1, "steps": [
+        {"name": "rest", "seconds": 0.6}, {"name": "closed", "seconds": 1.2, "key": "closed"},
+        {"name": "open", "seconds": 1.2, "key": "open"}, {"name": "clenched", "seconds": 1.2, "key": "clenched"},
+        {"name": "e", "seconds": 1.2, "key": "e", "prompt": "say eee"}, {"name": "speech", "seconds": 2.0}]}))
+    rec = tmp_path / "rec"
+    write_synthetic(rec, 0, seed=6, lips="natural", size=(320, 240), fps=15.0, fmt="jpg", subject=1,
+                    schedule=load_schedule(sched))
+    out = tmp_path / "spk"
+    r = _lipcap("enroll", "--source", f"sim:{rec}", "--live", "--schedule", sched, "--out", out)
+    assert r.returncode == 0, r.stderr
+    assert "[e] say eee" in r.stderr and "[open]" in r.stderr
+    session = tmp_path / "spk.session"
+    meta = json.loads((session / "recording.json").read_text())
+    assert meta["schedule"]["steps"][4]["prompt"] == "say eee"
+    assert len(list((session / "frames").glob("*.jpg"))) == 111  # 7.4 s at 15 fps
+    assert load_profile(out).meta["session"] == str(session)
+    # Offline from the kept session: the same key frames.
+    again = _lipcap("enroll", "--source", f"sim:{session}", "--out", tmp_path / "again")
+    assert again.returncode == 0, again.stderr
+    assert load_profile(tmp_path / "again").meta["enrolment"]["key_frames"] == \
+        load_profile(out).meta["enrolment"]["key_frames"]
