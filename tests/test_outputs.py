@@ -87,6 +87,14 @@ def _argv(cmd, parser, tmp: Path):
             continue  # optional path options are added by the cases that need them
         argv += [opt, value] if opt else [value]
         paths[action.dest] = (opt, value)
+    for group in parser._mutually_exclusive_groups:  # one of them required: an input path if one is
+        inputs = [a for a in group._group_actions if a.type is InputPath]
+        if group.required and inputs:
+            a = inputs[0]
+            value = tmp / f"in_{a.dest}"
+            value.write_bytes(b"input " + a.dest.encode())
+            argv += [a.option_strings[-1], str(value)]
+            paths[a.dest] = (a.option_strings[-1], str(value))
     return argv, paths
 
 
