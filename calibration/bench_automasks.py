@@ -97,7 +97,8 @@ def main_bench_automasks(args: argparse.Namespace) -> int:
           f"{'auto masks: median px':>22} {'found':>6}")
     for r in synthetic_rows():
         print(f"{r['subject']:>7} {r['iou_mean']:9.3f} {r['iou_min']:8.3f} {r['true_masks_median_px']:22.3f} "
-              f"{100 * r['true_masks_found']:5.0f}% {r['auto_masks_median_px']:22.3f} {100 * r['auto_masks_found']:5.0f}%")
+              f"{100 * r['true_masks_found']:5.0f}% {r['auto_masks_median_px']:22.3f} "
+              f"{100 * r['auto_masks_found']:5.0f}%")
     if args.no_footage:
         return 0
     try:

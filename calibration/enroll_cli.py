@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from datetime import datetime, timezone
@@ -63,7 +64,6 @@ def record_session(source, schedule: Schedule, out: Path, fps: float, prompt=pri
     finally:
         source.stop()
     from lipcap.hil_sim.recording import write_metadata
-    import json
 
     h, w = first.image.shape[:2]
     write_metadata(out, fps, (w, h), source=f"lipcap enroll ({source.name})",
@@ -130,8 +130,8 @@ def write_profile(out: Path, e: Enrolment, images, character, session: str, spea
         cv2.imwrite(str(out / "masks" / f"{k:06d}.png"), m.astype(np.uint8) * 255)
     (out / "schedule.json").write_text(schedule_json(schedule))
     _figures(out, e, images, character)
-    write_profile_json(out, lipcap_version=__version__, created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                       speaker=speaker, session=session,
+    created = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    write_profile_json(out, lipcap_version=__version__, created=created, speaker=speaker, session=session,
                        character={"name": character.name, "identity": character.identity()},
                        lip_model=e.model.identity(), files=FILES, enrolment=e.report)
 

@@ -326,6 +326,7 @@ def _print_summary(out: Path, summary: dict) -> None:
                   f"Pearson r = {live['pearson_r_rendered_mouth_vs_true_opening']:.3f}")
         if "side_by_side_frames" in live:
             print(f"wrote {out / 'side_by_side.mp4'} ({live['side_by_side_frames']} frames: input | puppet)")
-    models = "" if "profile" in c else ", calib.json, lip_model.npz, mapping.json, overlay.png, coefficients.png, lip_model.png"
+    models = ("" if "profile" in c else
+              ", calib.json, lip_model.npz, mapping.json, overlay.png, coefficients.png, lip_model.png")
     print(f"wrote {out}/summary.json{models}" + (", live/ (run.jsonl, run_stats.json, display.jsonl, frames/)"
                               if isinstance(live, dict) else ""))
