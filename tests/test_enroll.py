@@ -114,13 +114,13 @@ def test_run_and_extract_with_profile_follow_the_jaw(profile, tmp_path):
     assert r.returncode == 0, r.stderr
     assert _r2([json.loads(line) for line in ex.read_text().splitlines()], truth) >= 0.95
     rows = tmp_path / "run.jsonl"
-    r = _lipcap("run", "--source", f"sim:{other}", "--profile", out, "--fast", "--out", rows)
+    # Paced at the recording's rate (not --fast): the tracker filters by timestamps, and frames
+    # delivered as fast as the machine allows would make its smoothing depend on the machine.
+    r = _lipcap("run", "--source", f"sim:{other}", "--profile", out, "--out", rows)
     assert r.returncode == 0, r.stderr
     run_rows = [json.loads(line) for line in rows.read_text().splitlines()]
     assert all("character" in line for line in run_rows if line.get("found"))  # the profile's mapping
-    # The live run filters over time: the tracker's lag of about a frame at 10 fps costs R²
-    # (0.998 unfiltered → about 0.9 here); see README "Enrolment".
-    assert _r2(run_rows, truth) >= 0.85
+    assert _r2(run_rows, truth) >= 0.95
 
 
 def test_run_without_profile_or_calib_is_refused(session, tmp_path):
