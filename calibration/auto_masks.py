@@ -39,8 +39,12 @@ import numpy as np
 
 from lipcap.errors import DatasetError, InputArrayError
 
+from .thresholds import LabelledFrame
+
 # chi-square 99.5 % quantile, 3 degrees of freedom: the lip model's ellipsoid.
 _CHI2_3_995 = 12.84
+# Frames whose masks are less sure than this are left out of a calibration (auto_labelled).
+MIN_CONFIDENCE = 0.5
 
 
 class NoLipsError(DatasetError):
@@ -265,3 +269,29 @@ def auto_lip_masks(images: Sequence[np.ndarray], config: AutoMaskConfig = AutoMa
     lip_all = np.concatenate([lab[m] for lab, m in zip(labs, masks) if m.any()])
     skin_all = np.concatenate([lab[_away_from(m, 2) & b] for lab, m, b in zip(labs, masks, bright)])
     return AutoMasks(tuple(masks), tuple(confs), tuple(seps), lip_all.mean(0), skin_all.mean(0))
+
+
+def evenly_spaced(n_items: int, n_wanted: int) -> list[int]:
+    """Indices of ``n_wanted`` items spread evenly over ``n_items`` (all when there are fewer)."""
+    if n_items <= n_wanted:
+        return list(range(n_items))
+    return sorted({int(round(k * (n_items - 1) / (n_wanted - 1))) for k in range(n_wanted)}) if n_wanted > 1 else [0]
+
+
+def auto_labelled(names, images, notes=None):
+    """Frames with automatic masks: (kept :class:`~.thresholds.LabelledFrame` s, AutoMasks of all
+    given frames).
+
+    Frames whose confidence is below :data:`MIN_CONFIDENCE` are left out (each named in ``notes``).
+    Raises :class:`~lipcap.calibration.auto_masks.NoLipsError` when none is left.
+    """
+    found = auto_lip_masks(images)
+    kept = [LabelledFrame(n, img, m) for n, img, m, c in zip(names, images, found.masks, found.confidence)
+            if c >= MIN_CONFIDENCE]
+    dropped = [f"{n} ({c:.2f})" for n, c in zip(names, found.confidence) if c < MIN_CONFIDENCE]
+    if notes is not None and dropped:
+        notes.append(f"left out, confidence below {MIN_CONFIDENCE}: " + ", ".join(dropped))
+    if not kept:
+        raise NoLipsError(f"no frame's lips were found with confidence ≥ {MIN_CONFIDENCE} "
+                          f"(best {max(found.confidence):.2f}); paint masks and use --masks")
+    return kept, found

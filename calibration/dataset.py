@@ -24,6 +24,18 @@ def read_mask(path: str | os.PathLike) -> np.ndarray:
     return decode_file(path, cv2.IMREAD_GRAYSCALE, "mask image") > 127
 
 
+def write_mask(path: str | os.PathLike, mask: np.ndarray) -> None:
+    """A bool (H, W) mask as the PNG :func:`read_mask` reads (white = lip).
+
+    Raises
+    ------
+    OSError
+        If the file cannot be written.
+    """
+    if not cv2.imwrite(str(path), mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_COMPRESSION, 9]):
+        raise OSError(f"could not write the mask {path}")
+
+
 def load_labelled(frames_dir: str | os.PathLike, masks_dir: str | os.PathLike) -> list[LabelledFrame]:
     """Frames and their masks, matched by file stem, sorted by frame name.
 

@@ -28,12 +28,11 @@ from lipcap.host.extract import Extractor
 from lipcap.host.mapping import Mapping
 from lipcap.host.shape_model import LipShapeModel
 
-from .auto_masks import AutoMasks, NoLipsError
+from .auto_masks import AutoMasks, NoLipsError, auto_labelled, evenly_spaced
 from .mapping import correspondence_matrix, fit_mapping
 from .schedule import Schedule, check_keys
 from .shape import fit_shape_model
 from .thresholds import calibrate_thresholds
-from .thresholds_cli import auto_labelled, evenly_spaced
 
 MASK_FRAMES = 24
 MIN_FOUND = 0.8

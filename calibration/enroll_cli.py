@@ -17,8 +17,9 @@ from lipcap.errors import DatasetError
 from lipcap.outputs import atomic_dir, is_recording
 from lipcap.profile import FILES, is_profile, write_profile_json
 
+from .dataset import write_mask
 from .enroll import Enrolment, enroll
-from .schedule import Schedule, load_schedule, schedule_json
+from .schedule import Schedule, load_schedule, schedule_from_json, schedule_json
 
 
 def _bar(it, total, desc):
@@ -127,7 +128,7 @@ def write_profile(out: Path, e: Enrolment, images, character, session: str, spea
     e.mapping.save(out / FILES["mapping"])
     (out / "masks").mkdir()
     for k, m in zip(e.mask_frames, e.masks.masks):
-        cv2.imwrite(str(out / "masks" / f"{k:06d}.png"), m.astype(np.uint8) * 255)
+        write_mask(out / "masks" / f"{k:06d}.png", m)
     (out / "schedule.json").write_text(schedule_json(schedule))
     _figures(out, e, images, character)
     created = datetime.now(timezone.utc).isoformat(timespec="seconds")
@@ -155,10 +156,7 @@ def main_enroll(args: argparse.Namespace) -> int:
         where = str(rec_dir)
     rec = open_recording(where)
     if args.schedule is None and "schedule" in rec.meta:
-        from lipcap.typedconfig import from_dict
-
-        data = {k: v for k, v in rec.meta["schedule"].items() if k not in ("format", "version")}
-        schedule = from_dict(Schedule, data, where=f"{where}/recording.json schedule")
+        schedule = schedule_from_json(rec.meta["schedule"], f"{where}/recording.json schedule")
     else:
         schedule = load_schedule(args.schedule)
     files = list_images(rec.frames_dir)

@@ -98,9 +98,18 @@ def load_schedule(path: str | os.PathLike | None) -> Schedule:
     """
     if path is None:
         return DEFAULT_SCHEDULE
-    data = read_versioned(path, FORMAT, VERSION, "schedule file")
-    data = {k: v for k, v in data.items() if k not in ("format", "version")}
-    return from_dict(Schedule, data, where=str(path))
+    return schedule_from_json(read_versioned(path, FORMAT, VERSION, "schedule file"), str(path))
+
+
+def schedule_from_json(data: dict, where: str) -> Schedule:
+    """A schedule from its JSON object (``format``/``version`` already checked or absent).
+
+    Raises
+    ------
+    ConfigError
+        On unknown keys or invalid steps, naming ``where``.
+    """
+    return from_dict(Schedule, {k: v for k, v in data.items() if k not in ("format", "version")}, where=where)
 
 
 def schedule_json(schedule: Schedule) -> str:

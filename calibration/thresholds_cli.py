@@ -5,46 +5,15 @@ import argparse
 import sys
 from pathlib import Path
 
-import cv2
 from tqdm import tqdm
 
 from lipcap.errors import ConfigError
 from lipcap.host.frame_source import list_images, read_image
 from lipcap.outputs import atomic_dir, atomic_file
 
-from .auto_masks import auto_lip_masks
-from .dataset import load_labelled
-from .thresholds import LabelledFrame, calibrate_thresholds
-
-# Frames whose masks are less sure than this are left out of the calibration.
-MIN_CONFIDENCE = 0.5
-
-
-def evenly_spaced(n_items: int, n_wanted: int) -> list[int]:
-    """Indices of ``n_wanted`` items spread evenly over ``n_items`` (all when there are fewer)."""
-    if n_items <= n_wanted:
-        return list(range(n_items))
-    return sorted({int(round(k * (n_items - 1) / (n_wanted - 1))) for k in range(n_wanted)}) if n_wanted > 1 else [0]
-
-
-def auto_labelled(names, images, notes=None):
-    """Frames with automatic masks: (kept LabelledFrames, AutoMasks of all given frames).
-
-    Frames whose confidence is below :data:`MIN_CONFIDENCE` are left out (each named in ``notes``).
-    Raises :class:`~lipcap.calibration.auto_masks.NoLipsError` when none is left.
-    """
-    from .auto_masks import NoLipsError
-
-    found = auto_lip_masks(images)
-    kept = [LabelledFrame(n, img, m) for n, img, m, c in zip(names, images, found.masks, found.confidence)
-            if c >= MIN_CONFIDENCE]
-    dropped = [f"{n} ({c:.2f})" for n, c in zip(names, found.confidence) if c < MIN_CONFIDENCE]
-    if notes is not None and dropped:
-        notes.append(f"left out, confidence below {MIN_CONFIDENCE}: " + ", ".join(dropped))
-    if not kept:
-        raise NoLipsError(f"no frame's lips were found with confidence ≥ {MIN_CONFIDENCE} "
-                          f"(best {max(found.confidence):.2f}); paint masks and use --masks")
-    return kept, found
+from .auto_masks import auto_labelled, evenly_spaced
+from .dataset import load_labelled, write_mask
+from .thresholds import calibrate_thresholds
 
 
 def _auto_frames(args: argparse.Namespace):
@@ -63,8 +32,7 @@ def _auto_frames(args: argparse.Namespace):
     if args.masks_out:
         with atomic_dir(args.masks_out, looks_like_ours=lambda d: all(p.suffix == ".png" for p in d.iterdir())) as d:
             for f in frames:
-                if not cv2.imwrite(str(d / f"{Path(f.name).stem}.png"), f.mask.astype("uint8") * 255):
-                    raise OSError(f"could not write a mask into {d}")
+                write_mask(d / f"{Path(f.name).stem}.png", f.mask)
         print(f"wrote {len(frames)} masks to {args.masks_out} (fix any in an image editor, then rerun "
               f"with --masks {args.masks_out})", file=sys.stderr)
     return frames, dict(zip(names, found.confidence))

@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 from tqdm import tqdm
 
+from lipcap.calibration.dataset import write_mask
 from lipcap.errors import ConfigError
 from lipcap.outputs import atomic_dir, is_recording
 
@@ -55,8 +56,7 @@ def write_synthetic(out: Path, n_frames: int, seed: int, lips: str, size: tuple[
                                            desc="synth", disable=None)):
             name = f"{k:06d}.{fmt}"
             cv2.imwrite(str(out / "frames" / name), f.image, params)
-            cv2.imwrite(str(out / "masks" / f"{k:06d}.png"), f.lip_mask.astype("uint8") * 255,
-                        [cv2.IMWRITE_PNG_COMPRESSION, 9])
+            write_mask(out / "masks" / f"{k:06d}.png", f.lip_mask)
             outline = [[round(float(x), 3), round(float(y), 3)] for x, y in f.outline[::2]]
             line = {"frame": k, "file": name, "outline": outline, "opening": round(f.shape.opening, 3)}
             if step is not None:

@@ -32,7 +32,7 @@ from lipcap.calibration.mapping import fit_mapping, key_frame_coefficients
 from lipcap.calibration.shape import fit_shape_model
 from lipcap.calibration.shape_report import shape_report
 from lipcap.calibration.thresholds import calibrate_thresholds
-from lipcap.calibration.thresholds_cli import auto_labelled
+from lipcap.calibration.auto_masks import auto_labelled
 from lipcap.hil_sim.recording import bundled_recording, open_recording
 from lipcap.host.extract import Extractor
 from lipcap.host.frame_source import iter_frames, list_images, read_image

@@ -7,8 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from lipcap.calibration.auto_masks import AutoMaskConfig, NoLipsError, auto_lip_masks
-from lipcap.calibration.thresholds_cli import evenly_spaced
+from lipcap.calibration.auto_masks import AutoMaskConfig, NoLipsError, auto_lip_masks, evenly_spaced
 from lipcap.hil_sim.synth import generate_sequence
 from lipcap.host.metrics import mask_iou
 
