@@ -27,6 +27,9 @@ setup(
         "glfw>=2.6",
         "tqdm>=4.60",
         "matplotlib>=3.8",
+        "pygltflib>=1.16,<1.17",
+        # EXT_meshopt_compression; its only release needs Python 3.11 (without it such files are refused)
+        "meshopt==0.1.0; python_version >= '3.11'",
     ],
     extras_require={
         "dev": [
