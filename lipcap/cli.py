@@ -123,6 +123,16 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     m.set_defaults(func=_run("lipcap.calibration.mapping_cli", "main_mapping"))
 
 
+def _add_preview_options(p: argparse.ArgumentParser, what: str) -> None:
+    g = p.add_argument_group("operator preview (lipcap/preview.py)")
+    g.add_argument("--preview", action="store_true",
+                   help=f"show a live view in a window: {what}; needs a screen (else --preview-out)")
+    g.add_argument("--preview-out", type=OutputFile, metavar="FILE.mp4",
+                   help="write the same view to an mp4 (no screen needed), paced at the camera rate (≤ 30 fps)")
+    g.add_argument("--preview-screenshot", type=OutputFile, metavar="PNG",
+                   help="with --preview: save the window's 10th shown frame as this PNG (names the frame on stderr)")
+
+
 def _add_enroll(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "enroll", help="a speaker profile from one prompted session (no masks to paint)",
@@ -143,6 +153,8 @@ def _add_enroll(sub: argparse._SubParsersAction) -> None:
                    help="with sim:REC: play it through the simulated device in real time, prompting and "
                    "recording as with an OAK")
     p.add_argument("--fps", type=argtypes.rate, default=30.0, help="OAK camera rate (default 30)")
+    _add_preview_options(p, "live sessions: each step's prompt and countdown over the camera image, with the "
+                         "contour once the rest step has given a provisional calibration")
     p.set_defaults(func=_run("lipcap.calibration.enroll_cli", "main_enroll"))
     pr = sub.add_parser("profile", help="inspect speaker profiles", description="Speaker profiles.")
     psub = pr.add_subparsers(dest="profile_cmd", metavar="WHAT", required=True)
@@ -449,6 +461,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fixed-thresholds", action="store_true",
                    help="do not adapt the colour thresholds to lighting changes (see lipcap/host/lighting.py)")
     p.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP + " (sim: sources)")
+    _add_preview_options(p, "the camera image with its contour, the state, the light correction and the "
+                         "coefficient bars")
     f = p.add_argument_group("faults injected by the simulated device (sim: sources)")
     f.add_argument("--drop-every", type=argtypes.every, default=0, help="drop every k-th frame")
     f.add_argument("--light-sweep", type=argtypes.strength, default=0.0,
