@@ -8,6 +8,8 @@ A JSON object::
      "min_area": 150, "max_area": null,
      "lighting": {"skin_bgr": [B, G, R], "band": [l, t, r, b],
                   "gain_min": 0.5, "gain_max": 2.0, "raw_range": [0.8, 1.3]},
+     "classifier": {"kind": "lab-gmm", "lip": {…}, "other": {…}, "prior": …,
+                    "threshold": 0.5, "smooth_sigma": 1.0},   # or null: the HSI box
      "roi": {"x": …, "y": …, "w": …, "h": …},   # input-frame pixels
      "frame_size": [W, H],
      "mean_iou": 0.91, "n_frames": 15, "source": "…", "lipcap_version": "0.1.0"}
@@ -28,6 +30,7 @@ from lipcap.errors import ConfigError, FileFormatError
 from lipcap.typedconfig import from_dict, to_dict
 from lipcap.versioned_json import atomic_write, read_versioned
 
+from .classifier import ColourClassifier
 from .lighting import LightingReference
 from .threshold import HSIThresholds
 
@@ -69,6 +72,10 @@ class LipCalibration:
         Skin colour under the calibration light and the bounds of lighting
         adaptation (:mod:`lipcap.host.lighting`); None in files written before
         adaptation existed, which then run without it.
+    classifier : ColourClassifier or None
+        The learnt lip colour classifier (:mod:`lipcap.host.classifier`) used in
+        place of the HSI box; None: the paper's HSI box (``--classifier hsi-box``,
+        and every file written before the classifier existed).
     """
 
     thresholds: HSIThresholds
@@ -77,6 +84,7 @@ class LipCalibration:
     frame_size: tuple[int, int]
     max_area: Optional[int] = None
     lighting: Optional[LightingReference] = None
+    classifier: Optional[ColourClassifier] = None
     mean_iou: Optional[float] = None
     n_frames: int = 0
     source: str = ""

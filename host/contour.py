@@ -209,12 +209,43 @@ def _resample_loop(xs: np.ndarray, ys: np.ndarray, corner: int, half: int) -> np
     return np.stack([np.interp(t, s, xs), np.interp(t, s, ys)], axis=1)
 
 
+@dataclass(frozen=True)
+class LipEdges:
+    """The outer lip edge per column, sub-pixel where refined (image coordinates).
+
+    Attributes
+    ----------
+    x : ndarray, shape (C,), float
+        Columns holding lip pixels, increasing (integers as floats).
+    top, bottom : ndarray, shape (C,), float
+        Upper and lower outer edge ``y`` in each column.
+    left, right : ndarray, shape (2,), float
+        The mouth corners ``(x, y)``.
+    """
+
+    x: np.ndarray
+    top: np.ndarray
+    bottom: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+
+
+def outline(edges: LipEdges, n_points: int) -> np.ndarray:
+    """The closed contour of :class:`LipEdges`, resampled to ``n_points`` (see :func:`outer_contour`)."""
+    x, top, bottom, left, right = edges.x, edges.top, edges.bottom, edges.left, edges.right
+    # Loop: left corner, upper contour, right corner, lower contour back, left corner.
+    xs = np.concatenate([[left[0]], x, [right[0]], x[::-1], [left[0]]])
+    ys = np.concatenate([[left[1]], top, [right[1]], bottom[::-1], [left[1]]])
+    return _resample_loop(xs, ys, x.size + 1, n_points // 2)
+
+
 def outer_contour(
     image: np.ndarray,
     mask: np.ndarray,
     n_points: int = 200,
     subpixel: bool = True,
     bbox: tuple[int, int, int, int] | None = None,
+    plane: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """Outer lip contour of the kept lip regions, resampled to ``n_points``.
 
@@ -231,6 +262,8 @@ def outer_contour(
         the pixel centres of the boundary pixels.
     bbox : (x0, y0, x1, y1), optional
         Inclusive bounds of the mask's pixels, if known.
+    plane : ndarray, shape (H, W), optional
+        Where to find the sub-pixel edges instead of luma (see :func:`lip_edges`).
 
     Returns
     -------
@@ -245,12 +278,32 @@ def outer_contour(
     InputArrayError
         On a malformed image or mask, mismatched shapes or an invalid N.
     """
+    if n_points < 4 or n_points % 2:
+        raise InputArrayError(f"n_points must be an even number >= 4, got {n_points}")
+    edges = lip_edges(image, mask, subpixel, bbox, plane)
+    return None if edges is None else outline(edges, n_points)
+
+
+def lip_edges(
+    image: np.ndarray,
+    mask: np.ndarray,
+    subpixel: bool = True,
+    bbox: tuple[int, int, int, int] | None = None,
+    plane: np.ndarray | None = None,
+) -> LipEdges | None:
+    """Steps 1-2 of the module docstring: the column scan and its sub-pixel edges.
+
+    Parameters are those of :func:`outer_contour`, and ``plane``: an (H, W)
+    image to find the sub-pixel edges in instead of luma or the colour
+    projection (e.g. the classifier's lip probability). Returns None when the
+    mask is empty or spans fewer than 2 columns.
+    """
     check_bgr_image(image)
     check_mask(mask)
     if mask.shape != image.shape[:2]:
         raise InputArrayError(f"mask shape {mask.shape} does not match image shape {image.shape[:2]}")
-    if n_points < 4 or n_points % 2:
-        raise InputArrayError(f"n_points must be an even number >= 4, got {n_points}")
+    if plane is not None and plane.shape != mask.shape:
+        raise InputArrayError(f"edge plane shape {plane.shape} does not match mask shape {mask.shape}")
     cols = scan_columns(mask, bbox)
     if cols.x.size < 2:
         return None
@@ -285,8 +338,11 @@ def outer_contour(
         slope[: 2 * c] = _abs_slope(np.concatenate([cols.top, cols.bottom]).reshape(2, c)).ravel()
         lines = (start_row, start_col, inward, vertical, half, slope, c)
         # Luma first (see _colour_projection for when colour is used instead).
-        off, contrast = _refine_lines(cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY), *lines)
-        if contrast < _MIN_CONTRAST:
+        if plane is not None:
+            off, contrast = _refine_lines(np.ascontiguousarray(plane[oy:ey, ox:ex]), *lines)
+        else:
+            off, contrast = _refine_lines(cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY), *lines)
+        if contrast < _MIN_CONTRAST and plane is None:
             proj = _colour_projection(crop, cols, oy, ox)
             off = _refine_lines(proj, *lines)[0] if proj is not None else None
         if off is not None:
@@ -295,7 +351,4 @@ def outer_contour(
             left = np.array([cols.x[first] + off[-2], left[1]])
             right = np.array([cols.x[last] - off[-1], right[1]])
 
-    # Loop: left corner, upper contour, right corner, lower contour back, left corner.
-    xs = np.concatenate([[left[0]], x, [right[0]], x[::-1], [left[0]]])
-    ys = np.concatenate([[left[1]], top, [right[1]], bottom[::-1], [left[1]]])
-    return _resample_loop(xs, ys, x.size + 1, n_points // 2)
+    return LipEdges(x, np.asarray(top, np.float64), np.asarray(bottom, np.float64), left, right)

@@ -13,6 +13,7 @@ import numpy as np
 from lipcap.errors import InputArrayError
 
 from .calib import LipCalibration, Roi
+from .classifier import ProbabilityLUT
 from .contour import outer_contour
 from .lighting import LightingAdapter
 from .regions import keep_lip_regions
@@ -115,8 +116,12 @@ def extract_contour(
         ``image`` is the ROI crop already; coordinates are still returned in
         the full frame.
     masker : callable, optional
-        ``masker(crop) -> bool mask``; default :func:`lip_mask` with the
-        calibration's thresholds (an :class:`Extractor` passes its lookup table).
+        ``masker(crop) -> bool mask``; default: the calibration's classifier
+        (:class:`~lipcap.host.classifier.ProbabilityLUT`), else :func:`lip_mask`
+        with its HSI thresholds (an :class:`Extractor` passes its lookup table).
+        A masker with a ``probability(crop)`` method (a ``ProbabilityLUT``) also
+        gives the plane the sub-pixel edges are found in: the lip probability
+        changes across the lip's edge where luma has shadows of its own.
     timings : dict, optional
         Filled with the seconds spent in ``"lighting"``, ``"threshold"``, ``"regions"``
         and ``"contour"``.
@@ -137,7 +142,15 @@ def extract_contour(
     if adjust is not None:
         crop = adjust(crop)
     ta = time.perf_counter()
-    candidates = masker(crop) if masker is not None else lip_mask(crop, calib.thresholds)
+    if masker is None:
+        masker = (ProbabilityLUT(calib.classifier) if calib.classifier is not None
+                  else (lambda c: lip_mask(c, calib.thresholds)))
+    probability = getattr(masker, "probability", None)
+    if probability is not None:
+        plane = probability(crop)
+        candidates = plane >= masker.cut
+    else:
+        plane, candidates = None, masker(crop)
     t1 = time.perf_counter()
     regions = keep_lip_regions(candidates, calib.min_area, calib.max_area)
     t2 = time.perf_counter()
@@ -146,7 +159,7 @@ def extract_contour(
                        regions=t2 - t1, contour=0.0)
     if not regions.found:
         return Extraction(False, None, regions.mask, roi)
-    contour = outer_contour(crop, regions.mask, n_points, subpixel=subpixel, bbox=regions.bbox)
+    contour = outer_contour(crop, regions.mask, n_points, subpixel=subpixel, bbox=regions.bbox, plane=plane)
     if timings is not None:
         timings["contour"] = time.perf_counter() - t2
     if contour is None:
@@ -160,7 +173,7 @@ def extract_contour(
 class Extractor:
     """The extraction chain for a stream of frames with one calibration.
 
-    Builds the threshold lookup table once (under a second), then each call
+    Builds the classifier's (or the HSI box's) lookup table once (under a second), then each call
     runs :func:`extract_contour` with it, after lighting adaptation
     (:mod:`lipcap.host.lighting`) when the calibration has a lighting reference.
 
@@ -184,7 +197,8 @@ class Extractor:
         self.calib = calib
         self.n_points = n_points
         self.subpixel = subpixel
-        self._lut = ThresholdLUT(calib.thresholds)
+        self._lut = (ProbabilityLUT(calib.classifier) if calib.classifier is not None
+                     else ThresholdLUT(calib.thresholds))
         self.lighting = (LightingAdapter(calib.lighting, lighting_tau_s)
                          if adapt_lighting and calib.lighting is not None else None)
 

@@ -1,0 +1,305 @@
+"""A lip colour classifier learnt at calibration: lip probability per colour, by table lookup.
+
+The paper's HSI box accepts a cuboid of hue, saturation and intensity. Real
+lips and the skin around them overlap in every single channel and differ in
+a direction of colour space the box cannot follow, so on real faces the box
+both leaks into skin and eats into lip (mask IoU 0.80-0.89 on the py-feat
+clip). This classifier models the colours instead:
+
+- colours in float CIE L*a*b* (OpenCV's definition, L* 0-100), where lips
+  differ from skin mainly in a* (redness) and from teeth and the mouth
+  cavity in L*;
+- a Gaussian mixture for lip pixels and one for everything else in the ROI
+  (skin, shadows, teeth, cavity), fitted by EM on the calibration frames;
+- the posterior ``P(lip | colour)`` with the calibration's lip fraction as
+  prior, computed once for all 2^24 colours into a 16 MiB table of bytes
+  (0-255). At run time a frame costs the same gather as the HSI table, then
+  an optional light blur of the probabilities (neighbouring pixels agree, a
+  lone pixel does not make a notch) and a comparison with the threshold.
+
+Colours: BGR uint8, table index ``B | G << 8 | R << 16`` (a little-endian BGRA
+pixel read as uint32).
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from lipcap.canonical import digest
+from lipcap.errors import DatasetError
+
+from .validate import check_bgr_image
+
+KINDS = ("hsi-box", "lab-gmm")
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class GaussianMixture:
+    """A mixture of full-covariance Gaussians in L*a*b*.
+
+    Attributes
+    ----------
+    weights : tuple of K floats
+        Mixing weights, summing to 1.
+    means : tuple of K (L*, a*, b*) triples
+    covariances : tuple of K 3×3 matrices (row tuples)
+        Symmetric positive definite.
+    """
+
+    weights: tuple[float, ...]
+    means: tuple[tuple[float, float, float], ...]
+    covariances: tuple[tuple[tuple[float, float, float], tuple[float, float, float],
+                             tuple[float, float, float]], ...]
+
+    def __post_init__(self) -> None:
+        k = len(self.weights)
+        if k == 0 or len(self.means) != k or len(self.covariances) != k:
+            raise ValueError(f"a mixture needs as many means and covariances as weights, got "
+                             f"{k}, {len(self.means)}, {len(self.covariances)}")
+        w = np.asarray(self.weights)
+        if not (np.all(np.isfinite(w)) and np.all(w >= 0) and abs(w.sum() - 1.0) < 1e-6):
+            raise ValueError(f"mixture weights must be >= 0 and sum to 1, got {self.weights}")
+        for c in self.covariances:
+            m = np.asarray(c, dtype=np.float64)
+            if not np.all(np.isfinite(m)) or not np.allclose(m, m.T, atol=1e-9):
+                raise ValueError("each covariance must be a finite symmetric 3×3 matrix")
+            if np.linalg.eigvalsh(m).min() <= 0:
+                raise ValueError("each covariance must be positive definite")
+
+    def log_density(self, x: np.ndarray) -> np.ndarray:
+        """Log probability density of colours ``x`` (M, 3) in L*a*b*; returns (M,)."""
+        parts = []
+        for w, mu, cov in zip(self.weights, self.means, self.covariances):
+            parts.append(math.log(max(w, 1e-300)) + _log_gauss(x, np.asarray(mu), np.asarray(cov)))
+        return _logsumexp(np.stack(parts))
+
+
+@dataclass(frozen=True)
+class ColourClassifier:
+    """Lip vs other colour models and how their posterior becomes a mask.
+
+    Attributes
+    ----------
+    kind : str
+        ``"lab-gmm"`` (the only learnt kind; ``"hsi-box"`` is the absence of a classifier).
+    lip, other : GaussianMixture
+        Colour models of lip pixels and of every other ROI pixel.
+    prior : float
+        Fraction of lip pixels in the calibration ROIs, in (0, 1).
+    threshold : float
+        A pixel is lip when its (smoothed) posterior is at least this, in (0, 1).
+    smooth_sigma : float
+        Gaussian blur of the posterior map before the threshold, pixels (0: none).
+    """
+
+    lip: GaussianMixture
+    other: GaussianMixture
+    prior: float
+    threshold: float = 0.5
+    smooth_sigma: float = 0.0
+    kind: str = "lab-gmm"
+
+    def __post_init__(self) -> None:
+        if self.kind != "lab-gmm":
+            raise ValueError(f"classifier kind must be 'lab-gmm', got {self.kind!r}")
+        if not 0.0 < self.prior < 1.0:
+            raise ValueError(f"prior must be in (0, 1), got {self.prior}")
+        if not 0.0 < self.threshold < 1.0:
+            raise ValueError(f"threshold must be in (0, 1), got {self.threshold}")
+        if not (0.0 <= self.smooth_sigma <= 5.0):
+            raise ValueError(f"smooth_sigma must be within [0, 5] pixels, got {self.smooth_sigma}")
+
+    def posterior(self, lab: np.ndarray) -> np.ndarray:
+        """``P(lip | colour)`` of L*a*b* colours ``(M, 3)``; returns (M,) in [0, 1]."""
+        llr = self.lip.log_density(lab) - self.other.log_density(lab)
+        llr += math.log(self.prior / (1.0 - self.prior))
+        return 1.0 / (1.0 + np.exp(-np.clip(llr, -50.0, 50.0)))
+
+    def identity(self) -> str:
+        """Stable digest of the models (the table cache's key)."""
+        from lipcap.typedconfig import to_dict  # the ground module; imported here to keep this one light
+
+        return digest("lipcap.colour-classifier/1", to_dict(self))
+
+
+def bgr_to_lab(bgr: np.ndarray) -> np.ndarray:
+    """Float CIE L*a*b* (L* 0-100) of BGR uint8 colours of any shape (..., 3)."""
+    shape = bgr.shape
+    flat = np.ascontiguousarray(bgr.reshape(-1, 1, 3))
+    return cv2.cvtColor(flat.astype(np.float32) * np.float32(1 / 255), cv2.COLOR_BGR2LAB).reshape(shape)
+
+
+def _log_gauss(x: np.ndarray, mu: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    chol = np.linalg.cholesky(cov)
+    z = np.linalg.solve(chol, (x - mu).T)  # (3, M)
+    log_det = 2.0 * np.log(np.diag(chol)).sum()
+    return -0.5 * ((z * z).sum(axis=0) + log_det + 3 * _LOG_2PI)
+
+
+def _logsumexp(a: np.ndarray) -> np.ndarray:
+    top = a.max(axis=0)
+    return top + np.log(np.exp(a - top).sum(axis=0))
+
+
+def fit_mixture(x: np.ndarray, k: int, seed: int = 0, iters: int = 60, reg: float = 0.05) -> GaussianMixture:
+    """Fit a ``k``-component Gaussian mixture to colours ``x`` (M, 3) by EM.
+
+    Deterministic for a given ``seed`` (k-means++ start). ``reg`` (L*a*b² units)
+    is added to every covariance's diagonal: the sensor's quantisation floor,
+    which keeps a component on a flat patch of colour from collapsing.
+
+    Raises
+    ------
+    DatasetError
+        With fewer than ``10 k`` samples.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 3 or len(x) < 10 * k:
+        raise DatasetError(f"too few colour samples to model ({len(x)}, need >= {10 * k})")
+    rng = np.random.default_rng(seed)
+    centres = [x[rng.integers(len(x))]]
+    for _ in range(1, k):  # k-means++: far colours are likelier starts
+        d2 = np.min([((x - c) ** 2).sum(1) for c in centres], axis=0)
+        centres.append(x[rng.choice(len(x), p=d2 / d2.sum())] if d2.sum() > 0 else x[rng.integers(len(x))])
+    mu = np.array(centres)
+    resp = np.eye(k)[np.argmin(((x[:, None] - mu[None]) ** 2).sum(2), axis=1)]
+    eye = np.eye(3) * reg
+    prev = -np.inf
+    for _ in range(iters):
+        nk = resp.sum(0) + 1e-9
+        w = nk / nk.sum()
+        mu = (resp.T @ x) / nk[:, None]
+        cov = np.empty((k, 3, 3))
+        for j in range(k):
+            d = x - mu[j]
+            cov[j] = (resp[:, j, None] * d).T @ d / nk[j] + eye
+        logp = np.stack([np.log(w[j]) + _log_gauss(x, mu[j], cov[j]) for j in range(k)])
+        total = _logsumexp(logp)
+        resp = np.exp(logp - total).T
+        ll = float(total.mean())
+        if ll - prev < 1e-6:
+            break
+        prev = ll
+    cov = 0.5 * (cov + cov.transpose(0, 2, 1))
+    return GaussianMixture(tuple(float(v) for v in w / w.sum()),
+                           tuple(tuple(float(v) for v in m) for m in mu),
+                           tuple(tuple(tuple(float(v) for v in row) for row in c) for c in cov))
+
+
+_GRID = 65  # colour levels per channel where the posterior is evaluated (every ~4th level)
+
+
+def _upsample(grid: np.ndarray, axis: int) -> np.ndarray:
+    """Linear interpolation of ``grid`` along ``axis`` from ``_GRID`` levels spanning 0-255 to all 256."""
+    pos = np.arange(256) * ((_GRID - 1) / 255.0)
+    i0 = np.minimum(pos.astype(np.int64), _GRID - 2)
+    f = (pos - i0).astype(np.float32)
+    shape = [1, 1, 1]
+    shape[axis] = 256
+    f = f.reshape(shape)
+    return np.take(grid, i0, axis=axis) * (1 - f) + np.take(grid, i0 + 1, axis=axis) * f
+
+
+@functools.lru_cache(maxsize=4)
+def _table(key: str, clf: ColourClassifier) -> np.ndarray:
+    """The 2^24 table of ``round(255 P(lip))``, index ``B | G << 8 | R << 16``.
+
+    The posterior of a mixture is smooth in colour, so it is evaluated on a
+    65³ grid and interpolated (trilinear) to every colour: 0.3 s instead of
+    the ~10 s that evaluating 2^24 colours takes.
+    """
+    del key  # the cache key; the classifier itself is hashable but slow to hash
+    levels = np.round(np.linspace(0.0, 255.0, _GRID)).astype(np.uint8)
+    r, g, b = np.meshgrid(levels, levels, levels, indexing="ij")
+    bgr = np.stack([b, g, r], axis=-1).reshape(-1, 3)
+    p = clf.posterior(bgr_to_lab(bgr).astype(np.float64)).astype(np.float32).reshape(_GRID, _GRID, _GRID)
+    # Levels are rounded to integers on the grid; the interpolation treats them as evenly spaced,
+    # an error below 0.5 level.
+    full = _upsample(_upsample(_upsample(p, 2), 1), 0)
+    table = np.round(full.reshape(-1) * np.float32(255.0)).astype(np.uint8)
+    table.setflags(write=False)
+    return table
+
+
+class ProbabilityLUT:
+    """Lip mask (and probability map) of BGR crops through a classifier's 2^24 table.
+
+    The table is built once per classifier and process (a few seconds) and shared
+    by every lookup made with that classifier.
+
+    Parameters
+    ----------
+    clf : ColourClassifier
+    """
+
+    def __init__(self, clf: ColourClassifier) -> None:
+        if not np.little_endian:  # the pixel-as-uint32 lookup relies on it
+            raise RuntimeError("ProbabilityLUT needs a little-endian machine")
+        self.classifier = clf
+        self._table = _table(clf.identity(), clf)
+        self.cut = int(math.ceil(clf.threshold * 255.0 - 1e-9))  # lip where probability ×255 >= cut
+
+    def probability(self, image: np.ndarray) -> np.ndarray:
+        """Lip probability ×255 of each pixel, (H, W) uint8, smoothed as the classifier says."""
+        check_bgr_image(image)
+        code = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2BGRA).view(np.uint32)[..., 0]
+        np.bitwise_and(code, 0xFFFFFF, out=code)
+        p = np.take(self._table, code)
+        if self.classifier.smooth_sigma > 0:
+            p = cv2.GaussianBlur(p, (0, 0), self.classifier.smooth_sigma)
+        return p
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        """Lip-candidate mask, (H, W) bool."""
+        return self.probability(image) >= self.cut
+
+
+def fit_classifier(images, masks, k_lip: int = 2, k_other: int = 4, max_samples: int = 20000,
+                   seed: int = 0, smooth_sigma: float = 1.0) -> ColourClassifier:
+    """Learn a :class:`ColourClassifier` from ROI crops and their lip masks.
+
+    Parameters
+    ----------
+    images : sequence of ndarray, each (h, w, 3) uint8 BGR
+        Calibration crops (ROI pixels only: the "other" model is what surrounds the lips there).
+    masks : sequence of ndarray, each (h, w) bool
+        Lip pixels of each crop.
+    k_lip, k_other : int
+        Mixture components: lips (lit and shaded), other (skin, shadow, teeth, cavity).
+    max_samples : int
+        Colours drawn (seeded) from each class for EM.
+    smooth_sigma : float
+        Stored blur of the posterior map (pixels).
+
+    The pixels one step from the mask's edge are left out of both classes:
+    they mix lip and skin, and belong to neither model.
+
+    Raises
+    ------
+    DatasetError
+        If either class has too few pixels.
+    """
+    rng = np.random.default_rng(seed)
+    kernel = np.ones((3, 3), np.uint8)
+    lip, other = [], []
+    for img, m in zip(images, masks):
+        m8 = m.astype(np.uint8)
+        lab = bgr_to_lab(img).reshape(-1, 3)
+        lip.append(lab[cv2.erode(m8, kernel).ravel().astype(bool)])
+        other.append(lab[~cv2.dilate(m8, kernel).ravel().astype(bool)])
+    lip_x, other_x = np.concatenate(lip), np.concatenate(other)
+    if len(lip_x) < 100 or len(other_x) < 100:
+        raise DatasetError(f"too few pixels to learn lip colours from ({len(lip_x)} lip, {len(other_x)} other; "
+                           "need 100 of each): are the masks empty or the ROI all lip?")
+    prior = len(lip_x) / (len(lip_x) + len(other_x))
+
+    def draw(x):
+        return x if len(x) <= max_samples else x[rng.choice(len(x), max_samples, replace=False)]
+
+    return ColourClassifier(fit_mixture(draw(lip_x), k_lip, seed), fit_mixture(draw(other_x), k_other, seed + 1),
+                            prior=float(prior), smooth_sigma=float(smooth_sigma))
