@@ -19,13 +19,19 @@ binary lip masks:
 3. **Area threshold**: with that box, each frame is labelled; ``min_area`` is
    put in the middle (geometric) of the range of values that give the best
    mean per-frame IoU, so specks are dropped with the widest safety margin.
-4. **Lighting**: the skin colour around the mouth and the range of light the
+4. **Classifier** (``classifier="lab-gmm"``, the default): Gaussian mixtures
+   of the lip and the other ROI colours in L*a*b*
+   (:func:`lipcap.host.classifier.fit_classifier`), whose posterior replaces
+   the box at run time; its threshold is the one of 0.35-0.65 that best
+   reproduces the masks (mean IoU), then the area threshold is chosen anew
+   with it. ``"hsi-box"`` keeps the paper's box alone.
+5. **Lighting**: the skin colour around the mouth and the range of light the
    run-time adaptation can follow (:mod:`lipcap.calibration.lighting`).
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import cv2
@@ -33,6 +39,7 @@ import numpy as np
 
 from lipcap.errors import DatasetError
 from lipcap.host.calib import LipCalibration, Roi
+from lipcap.host.classifier import KINDS, ProbabilityLUT, fit_classifier
 from lipcap.host.hsi import bgr_to_hsi
 from lipcap.host.metrics import mask_iou
 from lipcap.host.threshold import HSIThresholds, lip_mask
@@ -199,12 +206,12 @@ def _box_to_thresholds(p: Sequence[int]) -> HSIThresholds:
 
 
 
-def _choose_min_area(frames, roi, thr) -> tuple[int, list[float]]:
+def _choose_min_area(frames, roi, masker) -> tuple[int, list[float]]:
     crops = [(f.image[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w],
               f.mask[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w]) for f in frames]
     per_frame = []
     for img, m in crops:
-        cand = lip_mask(img, thr).view(np.uint8)
+        cand = masker(img).view(np.uint8)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
         per_frame.append((labels, stats[1:, cv2.CC_STAT_AREA], m))
     all_areas = np.unique(np.concatenate([a for _, a, _ in per_frame] + [np.array([1])]))
@@ -231,8 +238,22 @@ def _choose_min_area(frames, roi, thr) -> tuple[int, list[float]]:
     return min_area, final
 
 
+# Posterior thresholds tried for the classifier (the Bayes choice 0.5 in the middle).
+CLASSIFIER_THRESHOLDS = (0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65)
+
+
+def _fit_classifier(crops, masks):
+    """The classifier and, of :data:`CLASSIFIER_THRESHOLDS`, the threshold whose masks agree best
+    (mean IoU) with the labelled ones."""
+    clf = fit_classifier(crops, masks)
+    probs = [ProbabilityLUT(clf).probability(c) for c in crops]
+    scores = [np.mean([mask_iou(p >= int(np.ceil(t * 255 - 1e-9)), m) for p, m in zip(probs, masks)])
+              for t in CLASSIFIER_THRESHOLDS]
+    return replace(clf, threshold=CLASSIFIER_THRESHOLDS[int(np.argmax(scores))])
+
+
 def calibrate_thresholds(
-    frames: Sequence[LabelledFrame], margin: int = 16, source: str = ""
+    frames: Sequence[LabelledFrame], margin: int = 16, source: str = "", classifier: str = "lab-gmm"
 ) -> CalibrationResult:
     """Fit a :class:`~lipcap.host.calib.LipCalibration` to labelled frames.
 
@@ -244,6 +265,8 @@ def calibrate_thresholds(
         ROI margin around the masks' union, pixels.
     source : str
         Recorded in the calibration (where the samples came from).
+    classifier : {"lab-gmm", "hsi-box"}
+        The learnt colour classifier (default), or the paper's HSI box alone.
 
     Raises
     ------
@@ -251,6 +274,8 @@ def calibrate_thresholds(
         On no frames, mixed sizes, a mask that does not match its image, or an
         empty mask (each names the frame).
     """
+    if classifier not in KINDS:
+        raise DatasetError(f"unknown classifier {classifier!r}; choose one of {', '.join(KINDS)}")
     if not frames:
         raise DatasetError("no labelled frames to calibrate on")
     h, w = frames[0].image.shape[:2]
@@ -273,16 +298,19 @@ def calibrate_thresholds(
         if val > best_iou:
             best_iou, best_box = val, box
     thr = _box_to_thresholds(best_box)
-    min_area, per_frame = _choose_min_area(frames, roi, thr)
     crops = [f.image[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w] for f in frames]
-    lighting = learn_lighting(crops, [f.mask[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w] for f in frames],
-                              thr, min_area)
+    masks = [f.mask[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w] for f in frames]
+    clf = _fit_classifier(crops, masks) if classifier == "lab-gmm" else None
+    masker = ProbabilityLUT(clf) if clf is not None else (lambda img: lip_mask(img, thr))
+    min_area, per_frame = _choose_min_area(frames, roi, masker)
+    lighting = learn_lighting(crops, masks, masker if clf is not None else thr, min_area)
     calib = LipCalibration(
         thresholds=thr,
         min_area=min_area,
         roi=roi,
         frame_size=(w, h),
         lighting=lighting,
+        classifier=clf,
         mean_iou=float(np.mean(per_frame)),
         n_frames=len(frames),
         source=source,

@@ -47,7 +47,8 @@ def main_thresholds(args: argparse.Namespace) -> int:
     else:
         frames = load_labelled(args.frames, args.masks)
     print(f"calibrating on {len(frames)} {'automatically ' if args.auto else ''}labelled frames …", file=sys.stderr)
-    result = calibrate_thresholds(frames, margin=args.margin, source=str(args.frames))
+    result = calibrate_thresholds(frames, margin=args.margin, source=str(args.frames),
+                                  classifier=args.classifier)
     calib = result.calibration
     t = calib.thresholds
     print(f"{'frame':<28} IoU")

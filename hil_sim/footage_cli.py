@@ -53,7 +53,7 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
     rows, tiles = [], []
     for a in anns:
         train = [labelled[b.frame] for b in anns if b.frame != a.frame]
-        calib = calibrate_thresholds(train, margin=args.margin).calibration
+        calib = calibrate_thresholds(train, margin=args.margin, classifier=args.classifier).calibration
         res = Extractor(calib)(frames[a.frame])
         err = contour_error(res.contour, a.outer) if res.found else None
         rows.append({"frame": a.frame, "found": res.found, "at_roi_edge": res.at_roi_edge, "error_px": err,
@@ -71,7 +71,8 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
     errs = np.array([r["error_pct_of_width"] for r in rows if r["error_pct_of_width"] is not None])
 
     # The whole clip with thresholds from every annotated frame.
-    calib = calibrate_thresholds(list(labelled.values()), margin=args.margin).calibration
+    calib = calibrate_thresholds(list(labelled.values()), margin=args.margin,
+                                 classifier=args.classifier).calibration
     calib.save(out / "calib.json")
     extractor = Extractor(calib)
     follower = RoiFollower(calib.roi, calib.frame_size) if args.follow_roi else None

@@ -79,6 +79,9 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
                    "and rerun with --masks")
     t.add_argument("--out", type=OutputFile, required=True, help="calibration JSON to write")
     t.add_argument("--margin", type=argtypes.pixels, default=16, help="ROI margin around the masks' union, px")
+    t.add_argument("--classifier", choices=["lab-gmm", "hsi-box"], default="lab-gmm",
+                   help="lip colour classifier: Gaussian mixtures of lip and other colours in L*a*b* "
+                   "(default), or the paper's HSI box alone (reproduces its results)")
     t.add_argument("--report", type=OutputFile,
                    help="optional PNG: frames with their masks and the calibrated thresholds' masks")
     t.set_defaults(func=_run("lipcap.calibration.thresholds_cli", "main_thresholds"))
@@ -304,6 +307,8 @@ def _add_footage(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--out", type=OutputDir, default="lipcap-footage",
                    help="output folder (default ./lipcap-footage)")
     e.add_argument("--margin", type=argtypes.pixels, default=16, help="ROI margin around the masks, px")
+    e.add_argument("--classifier", choices=["lab-gmm", "hsi-box"], default="lab-gmm",
+                   help="lip colour classifier (see 'lipcap calibrate thresholds --help')")
     e.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP)
     e.add_argument("--cache", help="cache folder (default $LIPCAP_CACHE or ~/.cache/lipcap)")
     e.set_defaults(func=_run("lipcap.hil_sim.footage_cli", "main_evaluate"))
