@@ -4,7 +4,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 import time
+from dataclasses import replace
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -13,10 +15,13 @@ import numpy as np
 from tqdm import tqdm
 
 from lipcap import __version__
-from lipcap.errors import DatasetError
+from lipcap.errors import ConfigError, DatasetError, LipcapError
 from lipcap.outputs import atomic_dir, is_recording
+from lipcap.preview import PreviewView
+from lipcap.preview_live import open_preview
 from lipcap.profile import FILES, is_profile, write_profile_json
 
+from .auto_masks import evenly_spaced
 from .dataset import write_mask
 from .enroll import Enrolment, enroll
 from .schedule import Schedule, load_schedule, schedule_from_json, schedule_json
@@ -31,12 +36,64 @@ def session_path(profile: Path) -> Path:
     return profile.with_name(profile.name + ".session")
 
 
-def record_session(source, schedule: Schedule, out: Path, fps: float, prompt=print) -> None:
+class ProvisionalContour:
+    """The live contour of an enrolment preview, before the session has given a calibration.
+
+    Called in the preview's thread with each view it shows (never in the recording loop). It
+    keeps frames of the schedule's first step (at rest); when that step ends, a background thread
+    finds their lip masks automatically and calibrates thresholds from them (a few seconds);
+    from then on each view gets the contour extracted with that provisional calibration. If the
+    rest frames show no lips, the preview says so once on stderr and shows no contour; the
+    enrolment itself does not depend on it.
+    """
+
+    KEEP = 12  # frames kept from the first step; 4 of them, evenly spaced, are calibrated on
+
+    def __init__(self, first_step: str) -> None:
+        self.first_step = first_step
+        self.images: list[np.ndarray] = []
+        self.extractor = None
+        self.note: str | None = None
+        self._thread: threading.Thread | None = None
+
+    def _calibrate(self, images) -> None:
+        from lipcap.host.extract import Extractor
+
+        from .auto_masks import auto_labelled
+        from .thresholds import calibrate_thresholds
+
+        try:
+            kept, _ = auto_labelled([f"rest{k}" for k in range(len(images))], images)
+            self.extractor = Extractor(calibrate_thresholds(kept, source="enrolment preview").calibration)
+        except LipcapError as exc:
+            self.note = str(exc)
+            print(f"lipcap enroll: preview: no provisional contour ({exc})", file=sys.stderr)
+
+    def __call__(self, view: PreviewView) -> PreviewView:
+        if self.extractor is None:
+            if self._thread is None:
+                if view.state == self.first_step:
+                    if len(self.images) < self.KEEP:
+                        self.images.append(view.image)
+                elif self.images:
+                    chosen = [self.images[k] for k in evenly_spaced(len(self.images), 4)]
+                    self._thread = threading.Thread(target=self._calibrate, args=(chosen,), daemon=True,
+                                                    name="lipcap-preview-calibration")
+                    self._thread.start()
+            return view
+        res = self.extractor(view.image)
+        return replace(view, contour=res.contour if res.found else None, light_gains=res.light_gains,
+                       light_limited=res.light_limited, at_roi_edge=res.at_roi_edge)
+
+
+def record_session(source, schedule: Schedule, out: Path, fps: float, prompt=print, preview=None) -> None:
     """Record a live session into the recording folder ``out``, prompting each step.
 
     Frames are placed on the schedule's clock by their timestamps: slot ``j`` (time ``j / fps``
     from the first frame) holds the latest frame taken by half a frame after it, so a dropped
     frame repeats the one before and the steps stay where the speaker was prompted.
+    ``preview`` (a :class:`lipcap.preview_live.LivePreview`) gets every frame with its step's
+    prompt and countdown; handing it over never waits.
     """
     need = schedule.windows(fps)[-1][2]
     (out / "frames").mkdir(parents=True)
@@ -55,6 +112,9 @@ def record_session(source, schedule: Schedule, out: Path, fps: float, prompt=pri
             if now is not None and now[0] is not last_step:
                 last_step = now[0]
                 prompt(f"[{now[0].name}] {now[0].prompt or now[0].name} — {now[0].seconds:g} s")
+            if preview is not None and now is not None:
+                preview.offer(PreviewView(frame.image, state=now[0].name, prompt=now[0].prompt or now[0].name,
+                                          countdown_s=now[1], frame=slot, fps=fps))
             if slot >= need:
                 break
             nxt = source.get(timeout=5.0)
@@ -150,10 +210,22 @@ def main_enroll(args: argparse.Namespace) -> int:
         schedule = load_schedule(args.schedule)
         source, fps = _open_live(args.source, (640, 480), args.fps)
         rec_dir = session_path(out)
+        preview = open_preview(args, fps, prepare=ProvisionalContour(schedule.steps[0].name))
         print(f"recording the session into {rec_dir}: follow the prompts ({schedule.seconds:g} s)", file=sys.stderr)
-        with atomic_dir(rec_dir, looks_like_ours=is_recording) as tmp:
-            record_session(source, schedule, tmp, fps, prompt=lambda s: print(s, file=sys.stderr, flush=True))
+        try:
+            with atomic_dir(rec_dir, looks_like_ours=is_recording) as tmp:
+                record_session(source, schedule, tmp, fps, prompt=lambda s: print(s, file=sys.stderr, flush=True),
+                               preview=preview)
+        except BaseException:
+            if preview is not None:
+                preview.stop(ok=False)
+            raise
+        if preview is not None:
+            preview.stop(ok=True)
         where = str(rec_dir)
+    elif args.preview or args.preview_out:
+        raise ConfigError("--preview and --preview-out show a live session (oak, or sim:REC with --live); "
+                          "a recorded session is enrolled without prompts")
     rec = open_recording(where)
     if args.schedule is None and "schedule" in rec.meta:
         schedule = schedule_from_json(rec.meta["schedule"], f"{where}/recording.json schedule")

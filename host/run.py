@@ -23,6 +23,8 @@ from lipcap.histogram import DurationHistogram
 from lipcap.link.codec import (FLAG_FOUND, FLAG_HELD, STATUS_NO_LIPS, STATUS_SHUTDOWN, coeffs, hello,
                                status)
 from lipcap.outputs import PendingFile
+from lipcap.preview import PreviewView
+from lipcap.preview_live import open_preview
 from lipcap.versioned_json import atomic_write
 
 from .calib import LipCalibration
@@ -144,6 +146,9 @@ def main_run(args: argparse.Namespace) -> int:
     if crop == "host":
         print("lipcap run: --follow-roi: whole frames come to the host, which crops the followed ROI "
               "(the graph does not crop)", file=sys.stderr)
+    # Opened before anything starts: no screen for --preview ends the run here, with what to do.
+    preview = open_preview(args, source.fps)
+    origin = (calib.roi.x, calib.roi.y) if roi_applied else (0, 0)
 
     sender = None
     if args.link:
@@ -151,10 +156,15 @@ def main_run(args: argparse.Namespace) -> int:
 
         char_id = bytes.fromhex(mapping.meta["character"])[:8] if mapping and "character" in mapping.meta else b"\0" * 8
         n_char = mapping.e_map.shape[0] if mapping else model.n_components
-        sender = Sender(args.link, baudrate=args.baud,
-                        hello=lambda: hello(0, int(time.monotonic_ns() // 1000), char_id, n_char,
-                                            model.n_components, source.fps),
-                        on_event=lambda k, d: print(f"lipcap run: link {k}: {d}", file=sys.stderr)).start()
+        try:
+            sender = Sender(args.link, baudrate=args.baud,
+                            hello=lambda: hello(0, int(time.monotonic_ns() // 1000), char_id, n_char,
+                                                model.n_components, source.fps),
+                            on_event=lambda k, d: print(f"lipcap run: link {k}: {d}", file=sys.stderr)).start()
+        except BaseException:
+            if preview is not None:
+                preview.stop(ok=False)
+            raise
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -168,6 +178,7 @@ def main_run(args: argparse.Namespace) -> int:
     seq_out = 0
     t_start = time.monotonic()
     t_report = t_start
+    t_prev, rate = None, None  # the processed rate the preview shows (smoothed over ~10 frames)
     try:
         source.start()
         print(f"lipcap run: {source.name}, {source.frame_size[0]}x{source.frame_size[1]} @ {source.fps:g} fps"
@@ -222,6 +233,14 @@ def main_run(args: argparse.Namespace) -> int:
                 stages.add(name, b - a)
             n += 1
             found += res.found
+            if preview is not None:  # a hand-over only: the preview's thread composes and shows it
+                now = time.monotonic()
+                if t_prev is not None and now > t_prev:
+                    rate = 1.0 / (now - t_prev) if rate is None else 0.9 * rate + 0.1 / (now - t_prev)
+                t_prev = now
+                preview.offer(PreviewView(
+                    frame.image, origin, res.contour if res.found else None, pose.state, res.light_gains,
+                    res.light_limited, pose.alpha, character, rate, frame.seq, at_roi_edge=res.at_roi_edge))
             if out is not None:
                 line = {"frame": frame.seq, "timestamp": round(frame.timestamp_s, 6), "found": bool(res.found),
                         "state": pose.state}
@@ -255,6 +274,8 @@ def main_run(args: argparse.Namespace) -> int:
         if pending is not None:
             out.close()
             pending.abort()
+        if preview is not None:
+            preview.stop(ok=False)
         raise
     finally:
         if sender is not None:
@@ -268,6 +289,11 @@ def main_run(args: argparse.Namespace) -> int:
         source.stop()
     if pending is not None:
         pending.commit()
+    if preview is not None:
+        preview.stop(ok=True)
+        print(f"lipcap run: preview: {preview.shown} frames shown ({preview.composed} composed, the rest "
+              "dropped or repeated at the preview's pace)" + (f" in {args.preview_out}" if args.preview_out else ""),
+              file=sys.stderr)
     for e in getattr(source, "errors", []):
         print(f"lipcap run: damaged input skipped: {e}", file=sys.stderr)
     el = max(time.monotonic() - t_start, 1e-9)

@@ -106,7 +106,7 @@ class PreviewLayout:
     n_bars: int
 
     @classmethod
-    def for_view(cls, view: PreviewView, size: tuple[int, int] = (640, 480)) -> "PreviewLayout":
+    def for_view(cls, view: PreviewView, size: tuple[int, int] = (640, 480)) -> PreviewLayout:
         W, H = size
         h, w = view.image.shape[:2]
         area_h = H - HEADER_PX - PANEL_PX
@@ -114,7 +114,7 @@ class PreviewLayout:
             raise InputArrayError(f"a preview of {W}x{H} is too small (at least 320 wide and "
                                   f"{HEADER_PX + PANEL_PX + 32} high)")
         scale = min(W / w, area_h / h)
-        dw, dh = max(1, int(round(w * scale))), max(1, int(round(h * scale)))
+        dw, dh = max(1, round(w * scale)), max(1, round(h * scale))
         n = sum(len(np.atleast_1d(v)) for v in (view.coefficients, view.character) if v is not None)
         return cls((W, H), (w, h), dw / w, (W - dw) // 2, HEADER_PX + (area_h - dh) // 2, n)
 
@@ -126,7 +126,7 @@ class PreviewLayout:
     @property
     def bar_track(self) -> tuple[int, int]:
         """(x of zero, half-length in px) of every coefficient bar."""
-        x0, x1 = 60, self.size[0] - LIGHT_PANEL_PX - 20
+        x0, x1 = 50, self.size[0] - LIGHT_PANEL_PX - 60  # room for the value at the right
         return (x0 + x1) // 2, (x1 - x0) // 2
 
     def bar_rows(self) -> list[tuple[int, int]]:
@@ -187,7 +187,7 @@ def compose_preview(view: PreviewView, size: tuple[int, int] = (640, 480)) -> np
 
     # The image, enlarged; then the contour on it (sub-pixel placement, 4 fractional bits).
     w, h = lay.image_size
-    dw, dh = int(round(w * lay.scale)), int(round(h * lay.scale))
+    dw, dh = round(w * lay.scale), round(h * lay.scale)
     out[lay.top:lay.top + dh, lay.left:lay.left + dw] = cv2.resize(img, (dw, dh), interpolation=cv2.INTER_NEAREST)
     if view.contour is not None:
         c = np.asarray(view.contour, float)
@@ -196,8 +196,8 @@ def compose_preview(view: PreviewView, size: tuple[int, int] = (640, 480)) -> np
         if len(c) and np.isfinite(c).all():
             p = lay.to_view(c, view.origin)
             pts = np.round(p * 16).astype(np.int32).reshape(-1, 1, 2)
-            cv2.polylines(out, [pts], True, CONTOUR, 2 if lay.scale >= 2 else 1, cv2.LINE_AA, shift=4)
-            cv2.circle(out, tuple(int(round(v)) for v in p[0]), 4, CORNER, -1, cv2.LINE_AA)
+            cv2.polylines(out, [pts], True, CONTOUR, 2, cv2.LINE_AA, shift=4)  # 2 px: seen at a glance
+            cv2.circle(out, tuple(round(v) for v in p[0]), 4, CORNER, -1, cv2.LINE_AA)
 
     # The enrolment prompt over the top of the image.
     if view.prompt:
@@ -230,7 +230,8 @@ def compose_preview(view: PreviewView, size: tuple[int, int] = (640, 480)) -> np
     bars += [(f"c{i + 1}", v, CHAR_BAR) for i, v in enumerate(_finite_vector(view.character, "character")
                                                              if view.character is not None else [])]
     if not bars:
-        _text(out, "no coefficients (lips lost)" if view.state == "lost" else "no coefficients",
+        _text(out, "coefficients once enrolled" if view.prompt else
+              "no coefficients (lips lost)" if view.state == "lost" else "no coefficients",
               (60, H - PANEL_PX + 30), 0.5, (170, 170, 170))
     for (label, v, colour), (y0, y1) in zip(bars, rows):
         cv2.rectangle(out, (cx - half, y0), (cx + half, y1), (60, 60, 60), -1)
@@ -238,7 +239,7 @@ def compose_preview(view: PreviewView, size: tuple[int, int] = (640, 480)) -> np
         if not np.isfinite(v):
             _text(out, "?", (cx + 4, y1), 0.45, (0, 0, 255))
             continue
-        length = int(round(min(abs(v), BAR_RANGE_SD) / BAR_RANGE_SD * half))
+        length = round(min(abs(v), BAR_RANGE_SD) / BAR_RANGE_SD * half)
         x_end = cx + length if v >= 0 else cx - length
         if length:
             cv2.rectangle(out, (min(cx, x_end), y0), (max(cx, x_end), y1), colour, -1)
@@ -255,12 +256,12 @@ def compose_preview(view: PreviewView, size: tuple[int, int] = (640, 480)) -> np
     else:
         for i, (name, g) in enumerate(zip("BGR", view.light_gains)):
             y = H - PANEL_PX + 36 + 24 * i
-            _text(out, name, (lx, y + 12), 0.45)
+            _text(out, name, (lx, y + 11), 0.45)
             # The gain as a bar from 1.0: ±0.5 fills the 100 px track.
             zero, span = lx + 70, 50
             cv2.rectangle(out, (zero - span, y), (zero + span, y + 12), (60, 60, 60), -1)
             if np.isfinite(g):
-                end = zero + int(round(np.clip(g - 1.0, -0.5, 0.5) / 0.5 * span))
+                end = zero + round(np.clip(g - 1.0, -0.5, 0.5) / 0.5 * span)
                 cv2.rectangle(out, (min(zero, end), y), (max(zero, end), y + 12), (200, 200, 200), -1)
                 _text(out, f"{g:.2f}", (zero + span + 6, y + 12), 0.4)
             cv2.line(out, (zero, y - 2), (zero, y + 14), (255, 255, 255), 1)

@@ -15,8 +15,8 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -99,7 +99,7 @@ class LivePreview:
             self._version += 1
         self._new.set()
 
-    def start(self, timeout: float = 20.0) -> "LivePreview":
+    def start(self, timeout: float = 20.0) -> LivePreview:
         """Start the preview thread and wait until its output is open.
 
         Raises
@@ -143,7 +143,7 @@ class LivePreview:
     def _run(self) -> None:
         try:
             self.output.open()
-        except BaseException as exc:  # handed to start()'s caller
+        except BaseException as exc:  # noqa: BLE001 (handed to start()'s caller)
             self._error = exc
             self._ready.set()
             return
@@ -153,13 +153,13 @@ class LivePreview:
                 self._run_fixed(1.0 / self.output.fps)
             else:
                 self._run_on_new(1.0 / self.max_fps)
-        except BaseException as exc:
+        except BaseException as exc:  # noqa: BLE001 (raised again by stop())
             self._error = exc
             print(f"lipcap: the preview stopped: {exc}", file=sys.stderr)
         finally:
             try:
                 self.output.close(self._commit and self._error is None)
-            except BaseException as exc:
+            except BaseException as exc:  # noqa: BLE001 (raised again by stop())
                 self._error = self._error or exc
 
     def _run_fixed(self, period: float) -> None:

@@ -110,7 +110,7 @@ class PreviewWindow:
             ctx.finish()
             data = ctx.screen.read(viewport=(0, 0, fw, fh), components=3, alignment=1)
             rgb = np.frombuffer(data, np.uint8).reshape(fh, fw, 3)[::-1]
-            ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+            _, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
             atomic_write(self.screenshot, png.tobytes())
             print(f"lipcap: preview screenshot of frame {view.frame} "
                   f"(fps {view.fps!r}) written to {self.screenshot}", file=sys.stderr, flush=True)
