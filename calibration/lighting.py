@@ -9,11 +9,13 @@ the range of the uncorrected box is kept for information.
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Optional, Sequence
 
 import numpy as np
 
-from lipcap.host.lighting import LightingAdapter, LightingReference, apply_gains, band_mask, skin_band_widths
+from lipcap.host.lighting import (LightingAdapter, LightingReference, LocalLightingAdapter, apply_gains, band_mask,
+                                  cell_centres, quad_basis, skin_band_widths)
 from lipcap.host.metrics import mask_iou
 from lipcap.host.regions import keep_lip_regions
 from lipcap.host.threshold import HSIThresholds, lip_mask
@@ -22,6 +24,49 @@ from lipcap.host.threshold import HSIThresholds, lip_mask
 DIMMER = (0.9, 0.8, 0.7, 0.6, 0.5, 0.45, 0.4, 0.35, 0.3)
 BRIGHTER = (1.1, 1.2, 1.3, 1.45, 1.6, 1.8, 2.0, 2.3, 2.6)
 IOU_DROP = 0.05
+# The local correction accepts a fit residual up to this many times the calibration's own
+# (skin texture and noise), plus a margin in levels for the band's soft edges between cells.
+RESIDUAL_FACTOR = 2.0
+RESIDUAL_MARGIN = 6.0
+
+
+def learn_local(crops: Sequence[np.ndarray], masks: Sequence[np.ndarray], reference: LightingReference
+                ) -> tuple[tuple[float, ...], float]:
+    """The calibration's skin over the ROI and the local correction's residual bound.
+
+    The skin is measured on the local correction's cell grid (outside each frame's dilated
+    mouth), its median over the frames fitted per channel with a quadratic in x, y (a smooth
+    calibration light; skin texture is left out); the bound is ``RESIDUAL_FACTOR`` times the
+    largest fit residual of the calibration frames plus ``RESIDUAL_MARGIN``.
+
+    Returns
+    -------
+    skin_poly : 18 floats (see :class:`~lipcap.host.lighting.LightingReference`)
+    local_residual_max : float, levels
+    """
+    local = LocalLightingAdapter(reference)
+    skins = []
+    for c, m in zip(crops, masks):
+        d = local.measure(c, m)
+        if d is not None:
+            skins.append(d + local._skin)
+    if not skins:
+        return (), 0.0
+    skin = np.median(np.stack(skins), axis=0)
+    xs, ys = cell_centres(crops[0].shape[:2])
+    X, Y = np.meshgrid(xs, ys)
+    ok = np.isfinite(skin[..., 0])
+    coef, *_ = np.linalg.lstsq(quad_basis(X[ok], Y[ok]), skin[ok].astype(np.float64), rcond=None)
+    poly = tuple(round(float(v), 4) for v in coef.T.ravel())
+    fitted = replace(reference, skin_poly=poly)
+    local = LocalLightingAdapter(fitted)
+    residuals = []
+    for c, m in zip(crops, masks):
+        d = local.measure(c, m)
+        if d is not None:
+            residuals.append(local.residual(d))
+    bound = RESIDUAL_FACTOR * max(residuals) + RESIDUAL_MARGIN
+    return poly, round(float(bound), 3)
 
 
 def learn_lighting(crops: Sequence[np.ndarray], masks: Sequence[np.ndarray], thr: HSIThresholds,
@@ -35,8 +80,10 @@ def learn_lighting(crops: Sequence[np.ndarray], masks: Sequence[np.ndarray], thr
     masks : sequence of (h, w) bool
         Their lip masks, cropped alike.
     thr, min_area, max_area
-        The calibrated box and area range.
+        The calibrated box (or any ``masker(crop) -> bool mask``, e.g. the learnt
+        classifier's lookup) and area range.
     """
+    masker = thr if callable(thr) else (lambda img: lip_mask(img, thr))
     band = skin_band_widths(crops[0].shape[:2], masks)
     if not any(band):
         return None
@@ -51,7 +98,7 @@ def learn_lighting(crops: Sequence[np.ndarray], masks: Sequence[np.ndarray], thr
             lit = apply_gains(c, np.full(3, light)) if light != 1.0 else c
             if adapt:
                 lit = LightingAdapter(wide, 0.0)(lit)
-            vals.append(mask_iou(keep_lip_regions(lip_mask(lit, thr), min_area, max_area).mask, m))
+            vals.append(mask_iou(keep_lip_regions(masker(lit), min_area, max_area).mask, m))
         return float(np.mean(vals))
 
     base = score(1.0, False)
@@ -68,5 +115,7 @@ def learn_lighting(crops: Sequence[np.ndarray], masks: Sequence[np.ndarray], thr
         return ends[0], ends[1]
 
     lo, hi = reach(True)
-    return LightingReference(skin, band, gain_min=round(1.0 / hi, 4), gain_max=round(1.0 / lo, 4),
-                             raw_range=reach(False))
+    ref = LightingReference(skin, band, gain_min=round(1.0 / hi, 4), gain_max=round(1.0 / lo, 4),
+                            raw_range=reach(False))
+    poly, residual_max = learn_local(crops, masks, ref)
+    return replace(ref, skin_poly=poly, local_residual_max=residual_max)

@@ -330,15 +330,20 @@ def generate_sequence(
     lips: str = "natural",
     size: tuple[int, int] = (320, 240),
     subject: int = 0,
+    band: "LightBand | None" = None,
+    fps: float = 15.0,
 ):
     """Yield :class:`RenderedFrame` for a deterministic speaking sequence.
 
-    ``seed`` selects poses, lighting and noise; ``subject`` the colours.
+    ``seed`` selects poses, lighting and noise; ``subject`` the colours. ``band``: a
+    coloured light band sweeping across the frames (frame k lit at t = k / ``fps``);
+    the masks and outlines are those of the unlit frames (light moves no contour).
     """
     poses = sequence_poses(n_frames, seed, size)
     looks = sequence_looks(n_frames, seed, lips, subject)
     for k, (shape, look) in enumerate(zip(poses, looks)):
-        yield render(shape, look, size=size, seed=seed * 100003 + k)
+        f = render(shape, look, size=size, seed=seed * 100003 + k)
+        yield f if band is None or band.strength == 0 else replace(f, image=apply_light_band(f.image, band, k / fps))
 
 
 def with_lighting(look: Look, gain: float, cast: tuple[float, float, float]) -> Look:
@@ -400,3 +405,135 @@ def key_shape_poses(size: tuple[int, int] = (320, 240)) -> dict[str, MouthShape]
         "e": MouthShape(**base, half_width=84 * s, upper_thickness=13 * s, lower_thickness=17 * s,
                         opening=14 * s, smile=3.0 * s),
     }
+
+
+# Colours of the projector light band (RGB): the issue's warm yellow, green and white.
+BAND_COLOURS = {"yellow": (255.0, 214.0, 120.0), "green": (110.0, 255.0, 120.0), "white": (255.0, 255.0, 255.0)}
+
+
+@dataclass(frozen=True)
+class LightBand:
+    """A coloured light band sweeping sideways across the frame (projector light).
+
+    Each pixel is mixed towards ``colour`` by ``strength · p(d)``, where ``d`` is its
+    distance across the band's centre line and ``p`` is 1 inside the band, 0 outside,
+    with raised-cosine edges ``softness`` of the width wide (half-height width =
+    ``width``). Sizes are fractions of the frame width, so the band scales with it:
+    the issue's 90 px in a 400×300 frame is ``width = 0.225``.
+
+    Attributes
+    ----------
+    strength : float
+        Largest mix, 0 … 1 (0.45: a pixel goes 45 % of the way to the colour).
+    colour : str or (r, g, b)
+        A :data:`BAND_COLOURS` name or an RGB triple, 0-255.
+    width, softness : float
+        Half-height width (fraction of the frame width) and edge width (fraction of ``width``).
+    period_s : float
+        Time for the centre line to cross from one band width left of the frame to one
+        band width right of it; the sweep then starts again.
+    tilt_deg : float
+        Angle of the band from vertical.
+    phase : float
+        Where in its sweep the band is at t = 0 (0 … 1).
+    """
+
+    strength: float = 0.45
+    colour: object = "yellow"
+    width: float = 0.225
+    softness: float = 0.35
+    period_s: float = 4.0
+    tilt_deg: float = 10.0
+    phase: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.strength <= 1.0:
+            raise ValueError(f"band strength must be within [0, 1], got {self.strength}")
+        if not (0.0 < self.width <= 2.0 and 0.0 <= self.softness <= 1.0 and self.period_s > 0):
+            raise ValueError(f"band width must be in (0, 2], softness in [0, 1], period > 0, got {self}")
+        band_rgb(self.colour)
+
+    @classmethod
+    def seeded(cls, strength: float, colour="yellow", period_s: float = 4.0, seed: int = 0) -> "LightBand":
+        """A band whose starting phase and tilt (±15°) come from ``seed`` (deterministic)."""
+        rng = np.random.default_rng(seed + 4099)
+        return cls(strength=strength, colour=colour, period_s=period_s,
+                   tilt_deg=float(rng.uniform(-15.0, 15.0)), phase=float(rng.uniform(0.0, 1.0)))
+
+
+def band_rgb(colour) -> tuple[float, float, float]:
+    """RGB of a band colour given by name or as a triple."""
+    if isinstance(colour, str):
+        if colour not in BAND_COLOURS:
+            raise ValueError(f"band colour must be one of {', '.join(BAND_COLOURS)} or an RGB triple, got {colour!r}")
+        return BAND_COLOURS[colour]
+    rgb = tuple(float(c) for c in colour)
+    if len(rgb) != 3 or not all(0.0 <= c <= 255.0 for c in rgb):
+        raise ValueError(f"band colour must be three values in [0, 255], got {colour!r}")
+    return rgb
+
+
+def light_band_weight(shape: tuple[int, int], band: LightBand, t: float, origin: tuple[float, float] = (0.0, 0.0),
+                      frame_size: tuple[int, int] | None = None) -> np.ndarray:
+    """How far each pixel is mixed towards the band colour at time ``t``.
+
+    Parameters
+    ----------
+    shape : (h, w)
+        Size of the image (a whole frame, or a crop of one).
+    band : LightBand
+    t : float
+        Seconds since the start of the sweep.
+    origin : (x, y)
+        Where the image's pixel (0, 0) sits in the frame (a crop's offset), so a crop
+        sees the same light as its frame.
+    frame_size : (W, H), optional
+        The frame the band's sizes are fractions of (default: the image itself).
+
+    Returns
+    -------
+    ndarray, shape (h, w), float32, in [0, strength]
+    """
+    h, w = shape
+    fw, fh = frame_size if frame_size is not None else (w, h)
+    width = band.width * fw
+    soft = band.softness * width
+    u = ((t / band.period_s + band.phase) % 1.0)
+    centre = -width + u * (fw + 2 * width)  # where the centre line crosses the frame's middle row
+    a = math.radians(band.tilt_deg)
+    xs = origin[0] + np.arange(w, dtype=np.float32)
+    ys = origin[1] + np.arange(h, dtype=np.float32) - 0.5 * (fh - 1)
+    # Signed distance across the band from its centre line (tilted from vertical by tilt_deg).
+    d = np.abs((xs[None, :] - centre) * math.cos(a) + ys[:, None] * math.sin(a))
+    if soft > 0:
+        z = np.clip((d - (0.5 * width - 0.5 * soft)) / soft, 0.0, 1.0)
+        p = 0.5 * (1.0 + np.cos(math.pi * z))
+    else:
+        p = (d <= 0.5 * width).astype(np.float32)
+    return (band.strength * p).astype(np.float32)
+
+
+def apply_light_band(image: np.ndarray, band: LightBand, t: float, origin: tuple[float, float] = (0.0, 0.0),
+                     frame_size: tuple[int, int] | None = None) -> np.ndarray:
+    """``image`` under the light band at time ``t``: each pixel mixed towards the band colour.
+
+    ``out = (1 - m) · image + m · colour`` with ``m`` from :func:`light_band_weight`
+    (rounded to nearest, uint8). Light changes no contour: masks and outlines of a
+    rendered frame stay true.
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w, 3), uint8 BGR
+    band, t, origin, frame_size
+        See :func:`light_band_weight`.
+
+    Returns
+    -------
+    ndarray, shape (h, w, 3), uint8 BGR (a new array)
+    """
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"expected an (h, w, 3) uint8 BGR image, got {image.shape} {image.dtype}")
+    m = light_band_weight(image.shape[:2], band, t, origin, frame_size)[..., None]
+    bgr = np.asarray(band_rgb(band.colour)[::-1], np.float32)
+    out = image.astype(np.float32) * (1.0 - m) + m * bgr
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)

@@ -15,7 +15,7 @@ from lipcap.errors import InputArrayError
 from .calib import LipCalibration, Roi
 from .classifier import ProbabilityLUT
 from .contour import outer_contour
-from .lighting import LightingAdapter
+from .lighting import LightingCorrection
 from .regions import keep_lip_regions
 from .threshold import ThresholdLUT, lip_mask
 from .validate import check_bgr_image
@@ -39,6 +39,12 @@ class Extraction:
         B, G, R gains lighting adaptation applied (None: not adapted).
     light_limited : bool
         The light was beyond the calibrated range; the gains were clipped.
+    light_local : bool
+        The light varied across the ROI and the local correction acted.
+    light_uncorrectable : bool
+        The light varied across the ROI in a way the correction cannot undo: the frame is
+        reported without lips (``found`` False) rather than as a wrong shape; a run holds its
+        last pose.
     at_roi_edge : bool
         The kept lip regions touch the ROI's border: the mouth reaches beyond
         the calibrated ROI and the contour there is the ROI's edge, not the lip's.
@@ -50,6 +56,8 @@ class Extraction:
     roi: Roi
     light_gains: tuple[float, float, float] | None = None
     light_limited: bool = False
+    light_local: bool = False
+    light_uncorrectable: bool = False
     at_roi_edge: bool = False
 
 
@@ -119,9 +127,8 @@ def extract_contour(
         ``masker(crop) -> bool mask``; default: the calibration's classifier
         (:class:`~lipcap.host.classifier.ProbabilityLUT`), else :func:`lip_mask`
         with its HSI thresholds (an :class:`Extractor` passes its lookup table).
-        A masker with a ``probability(crop)`` method (a ``ProbabilityLUT``) also
-        gives the plane the sub-pixel edges are found in: the lip probability
-        changes across the lip's edge where luma has shadows of its own.
+        A ``ProbabilityLUT`` also gives the plane the sub-pixel edges are found
+        in when its classifier says so (``edge_plane``).
     timings : dict, optional
         Filled with the seconds spent in ``"lighting"``, ``"threshold"``, ``"regions"``
         and ``"contour"``.
@@ -145,10 +152,11 @@ def extract_contour(
     if masker is None:
         masker = (ProbabilityLUT(calib.classifier) if calib.classifier is not None
                   else (lambda c: lip_mask(c, calib.thresholds)))
-    probability = getattr(masker, "probability", None)
-    if probability is not None:
-        plane = probability(crop)
+    if isinstance(masker, ProbabilityLUT):
+        plane = masker.probability(crop)
         candidates = plane >= masker.cut
+        if masker.classifier.edge_plane != "probability":
+            plane = None  # luma edges (see ColourClassifier.edge_plane)
     else:
         plane, candidates = None, masker(crop)
     t1 = time.perf_counter()
@@ -188,10 +196,13 @@ class Extractor:
         Follow lighting changes within the calibrated bounds.
     lighting_tau_s : float
         Time constant of the lighting estimate for timestamped frames.
+    local_lighting : bool
+        Also correct light that varies across the ROI (a projector band), measured on the skin
+        around the previous frame's lips (:class:`~lipcap.host.lighting.LocalLightingAdapter`).
     """
 
     def __init__(self, calib: LipCalibration, n_points: int = 200, subpixel: bool = True,
-                 adapt_lighting: bool = True, lighting_tau_s: float = 0.1) -> None:
+                 adapt_lighting: bool = True, lighting_tau_s: float = 0.1, local_lighting: bool = False) -> None:
         if n_points < 4 or n_points % 2:
             raise InputArrayError(f"n_points must be an even number >= 4, got {n_points}")
         self.calib = calib
@@ -199,8 +210,9 @@ class Extractor:
         self.subpixel = subpixel
         self._lut = (ProbabilityLUT(calib.classifier) if calib.classifier is not None
                      else ThresholdLUT(calib.thresholds))
-        self.lighting = (LightingAdapter(calib.lighting, lighting_tau_s)
+        self.lighting = (LightingCorrection(calib.lighting, lighting_tau_s, local=local_lighting)
                          if adapt_lighting and calib.lighting is not None else None)
+        self._lips = None  # the previous frame's lip mask: where the skin is not
 
     def __call__(self, image: np.ndarray, roi_applied: bool = False, t: float | None = None,
                  timings: dict | None = None, roi: Roi | None = None) -> Extraction:
@@ -217,7 +229,12 @@ class Extractor:
                                   "recalibrate for this camera size")
         res = extract_contour(image, self.calib, self.n_points, self.subpixel, roi_applied,
                               masker=self._lut, timings=timings, roi=roi,
-                              adjust=None if lighting is None else (lambda crop: lighting(crop, t)))
+                              adjust=None if lighting is None else (lambda crop: lighting(crop, t, self._lips)))
         if lighting is None:
             return res
-        return replace(res, light_gains=tuple(float(g) for g in lighting.gains), light_limited=lighting.limited)
+        fit = lighting.fit
+        if fit.uncorrectable and res.found:  # held by the tracker, not sent as a shape found in wrong light
+            res = replace(res, found=False, contour=None)
+        self._lips = res.mask if res.found else None
+        return replace(res, light_gains=tuple(float(g) for g in lighting.gains), light_limited=lighting.limited,
+                       light_local=fit.active, light_uncorrectable=fit.uncorrectable)

@@ -48,6 +48,14 @@ class LightingReference:
     raw_range : (low, high) floats
         For information: the light changes (uniform gains) the box alone
         tolerated at calibration, without adaptation.
+    skin_poly : 18 floats, or empty
+        The calibration's skin over the ROI for the local correction: per channel B, G, R
+        the coefficients of ``1, x, y, x², xy, y²`` (x, y normalised to [-1, 1] over the
+        ROI). Empty (files written before the local correction): uniform ``skin_bgr``.
+    local_residual_max : float
+        Largest fit residual of the local correction (90th percentile of the skin samples'
+        distance from the fitted field, levels) it accepts; beyond it the light has edges
+        sharper than its grid and the frame is flagged uncorrectable. 0: not checked.
     """
 
     skin_bgr: tuple[float, float, float]
@@ -55,12 +63,18 @@ class LightingReference:
     gain_min: float = 0.5
     gain_max: float = 2.0
     raw_range: tuple[float, float] = (1.0, 1.0)
+    skin_poly: tuple[float, ...] = ()
+    local_residual_max: float = 0.0
 
     def __post_init__(self) -> None:
         if any(not (math.isfinite(v) and 0 < v <= 255) for v in self.skin_bgr):
             raise ValueError(f"skin_bgr must be three values in (0, 255], got {self.skin_bgr}")
         if any(b < 0 for b in self.band) or not any(self.band):
             raise ValueError(f"band widths must be >= 0 and not all 0, got {self.band}")
+        if self.skin_poly and (len(self.skin_poly) != 18 or not all(math.isfinite(v) for v in self.skin_poly)):
+            raise ValueError(f"skin_poly must be 18 finite numbers (or empty), got {len(self.skin_poly)}")
+        if not (math.isfinite(self.local_residual_max) and self.local_residual_max >= 0):
+            raise ValueError(f"local_residual_max must be >= 0, got {self.local_residual_max}")
         if not (0 < self.gain_min <= 1.0 <= self.gain_max):
             raise ValueError(f"need 0 < gain_min <= 1 <= gain_max, got {self.gain_min}, {self.gain_max}")
 
@@ -206,3 +220,363 @@ class LightingAdapter:
         if np.all(np.abs(self.gains - 1.0) < DEADBAND):
             return crop
         return apply_gains(crop, self.gains)
+
+
+# --- Lighting that varies across the ROI ---------------------------------------------------------
+#
+# A projector band lights one mouth corner and not the other: no single gain brings both back.
+# The local correction measures the skin colour on a coarse grid of cells over the ROI (skin =
+# pixels outside the previous frame's dilated mouth, or the band strips), fills the cells with no
+# skin (the mouth) from their neighbours, and compares it with the calibration's skin there.
+# The difference d per cell is explained as light *mixed towards a colour* C by a weight w
+# (out = (1 - w)·in + w·C, the fault's own model): skin alone cannot tell w from C, so w is the
+# smallest weight for which C is a displayable colour (C in [0, 255]) — exact for light with a
+# channel at full scale (saturated or white light) and for dimming (C = black). The correction
+# in = (out - w·C) / (1 - w) is a per-pixel gain and offset, evaluated on the cells and resized.
+
+#: Side of a grid cell, pixels (a band edge ~25 px wide is followed within ~2 levels).
+CELL_PX = 12
+#: Samples per cell side (cells are sampled on a stride of CELL_PX / CELL_SAMPLES).
+CELL_SAMPLES = 4
+#: A cell needs this share of its samples on skin to be measured.
+CELL_MIN_SHARE = 0.3
+#: The local field is used only where it departs from the calibration skin by more than this
+#: (levels, after the global gains), the skin's own variation included.
+LOCAL_DEADBAND = 6.0
+#: Pixels around the previous frame's mouth left out of the skin samples.
+MOUTH_GUARD_PX = 6
+LOCAL_MODELS = ("mix", "gain", "offset")
+
+
+def quad_basis(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Quadratic monomials ``1, x, y, x², xy, y²`` of normalised coordinates, shape (..., 6)."""
+    return np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], axis=-1)
+
+
+def cell_centres(shape: tuple[int, int], cell: int = CELL_PX) -> tuple[np.ndarray, np.ndarray]:
+    """Centres ``(xs, ys)`` of the grid cells covering an ``(h, w)`` crop, normalised to [-1, 1]."""
+    h, w = shape
+    cx, cy = -(-w // cell), -(-h // cell)
+    xs = (np.arange(cx) * cell + 0.5 * (cell - 1)) / max(w - 1, 1) * 2 - 1
+    ys = (np.arange(cy) * cell + 0.5 * (cell - 1)) / max(h - 1, 1) * 2 - 1
+    return xs, ys
+
+
+def cell_medians(sub: np.ndarray, skin: np.ndarray, cells: tuple[int, int],
+                 samples: int = CELL_SAMPLES) -> np.ndarray:
+    """Median colour of the skin samples in each grid cell.
+
+    Parameters
+    ----------
+    sub : ndarray, shape (sh, sw, 3), uint8 BGR
+        The crop sampled on the cell grid's stride (``crop[s//2::s, s//2::s]``).
+    skin : ndarray, shape (sh, sw), bool
+        Which samples are skin.
+    cells : (cy, cx)
+        The grid, with ``cy * samples >= sh`` and ``cx * samples >= sw``.
+    samples : int
+        Samples per cell side.
+
+    Returns
+    -------
+    ndarray, shape (cy, cx, 3), float32
+        Per-cell median B, G, R of the skin samples; NaN where fewer than
+        ``CELL_MIN_SHARE`` of the cell's samples are skin.
+    """
+    sh, sw = sub.shape[:2]
+    cy, cx = cells
+    vals = np.full((cy * samples, cx * samples, 3), 65535, np.uint16)
+    vals[:sh, :sw] = sub
+    ok = np.zeros((cy * samples, cx * samples), bool)
+    ok[:sh, :sw] = skin
+    vals[~ok] = 65535  # not skin: sorted to the end
+    # (cy, samples, cx, samples, 3) → (cy, cx, samples², 3), sorted per channel.
+    v = np.sort(vals.reshape(cy, samples, cx, samples, 3).transpose(0, 2, 1, 3, 4)
+                .reshape(cy, cx, samples * samples, 3), axis=2)
+    n = ok.reshape(cy, samples, cx, samples).sum(axis=(1, 3))
+    mid = ((np.maximum(n, 1) - 1) // 2)[..., None, None]
+    med = np.take_along_axis(v, np.broadcast_to(mid, (cy, cx, 1, 3)), axis=2)[:, :, 0].astype(np.float32)
+    med[n < max(2, int(CELL_MIN_SHARE * samples * samples))] = np.nan
+    return med
+
+
+def fill_cells(values: np.ndarray) -> np.ndarray:
+    """NaN cells filled from their measured neighbours (normalised Gaussian convolution, widening).
+
+    Parameters
+    ----------
+    values : ndarray, shape (cy, cx, 3), float32, NaN where unmeasured
+
+    Returns
+    -------
+    ndarray, shape (cy, cx, 3), float32 (measured cells unchanged)
+    """
+    known = np.isfinite(values[..., 0])
+    if known.all() or not known.any():
+        return values
+    out = values.copy()
+    num = np.where(known[..., None], values, 0).astype(np.float32)
+    den = known.astype(np.float32)
+    for sigma in (1.0, 2.0, 4.0, 8.0):
+        n = cv2.GaussianBlur(num, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+        d = cv2.GaussianBlur(den, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+        hole = ~np.isfinite(out[..., 0]) & (d > 1e-3)
+        out[hole] = n[hole] / d[hole][:, None]
+        if np.isfinite(out[..., 0]).all():
+            break
+    return out
+
+
+def mix_correction(d: np.ndarray, skin: np.ndarray, model: str = "mix") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-cell gain ``G`` and offset ``B`` with ``in = G·out + B``, from the skin's change ``d``.
+
+    Parameters
+    ----------
+    d : ndarray, shape (cy, cx, 3)
+        Today's skin minus the calibration's, per cell (B, G, R levels).
+    skin : ndarray, shape (cy, cx, 3)
+        The calibration's skin colour per cell.
+    model : "mix", "gain" or "offset"
+        ``mix``: light mixed towards a colour by the smallest weight that makes the colour
+        displayable (see the section comment); ``gain``: a per-channel gain; ``offset``: an
+        added colour.
+
+    Returns
+    -------
+    G : ndarray, shape (cy, cx, 3)
+    B : ndarray, shape (cy, cx, 3)
+    w : ndarray, shape (cy, cx)
+        Mix weight (``mix``); for the others, the equivalent ``1 - 1/max gain``.
+    """
+    if model == "offset":
+        return np.ones_like(d), -d, np.zeros(d.shape[:2], d.dtype)
+    if model == "gain":
+        g = skin / np.maximum(skin + d, 1.0)
+        return g, np.zeros_like(d), 1.0 - 1.0 / np.maximum(g.max(axis=-1), 1.0)
+    if model != "mix":
+        raise ValueError(f"model must be one of {LOCAL_MODELS}, got {model!r}")
+    up = d / np.maximum(255.0 - skin, 1.0)  # towards a brighter colour: C reaches 255 in some channel
+    down = -d / np.maximum(skin, 1.0)  # towards a darker one: C reaches 0
+    w = np.clip(np.maximum(up, down).max(axis=-1), 0.0, 0.95)
+    g = 1.0 / (1.0 - w)
+    return np.repeat(g[..., None], 3, axis=-1), -(w[..., None] * skin + d) * g[..., None], w
+
+
+@dataclass(frozen=True)
+class LocalFit:
+    """What the local correction found on one frame (for the extraction's flags and statistics).
+
+    Attributes
+    ----------
+    active : bool
+        The light varied across the ROI beyond the deadband and the crop was corrected.
+    uncorrectable : bool
+        The light could not be corrected: too little skin in view, skin the grid cannot follow
+        (a light edge sharper than a cell), or a mix beyond the calibrated gain bound.
+    peak : float
+        Largest variation of the skin's change across the ROI (max - min over cells, the
+        largest over B, G, R), levels.
+    max_mix : float
+        Largest mix weight of the correction.
+    residual : float
+        90th percentile of the skin samples' distance from the fitted field, levels.
+    """
+
+    active: bool = False
+    uncorrectable: bool = False
+    peak: float = 0.0
+    max_mix: float = 0.0
+    residual: float = 0.0
+
+
+class LocalLightingAdapter:
+    """Per-frame correction of light that varies across the ROI (see the section comment).
+
+    Parameters
+    ----------
+    reference : LightingReference
+        ``skin_poly`` (the calibration's skin over the ROI) is used when present, else the
+        uniform ``skin_bgr``; ``gain_max`` bounds the correction's gain, ``local_residual_max``
+        its fit residual.
+    model : "mix", "gain" or "offset"
+    time_constant_s : float
+        Exponential smoothing of the per-cell skin change (0: none). The band moves: a long
+        time constant makes the correction lag it.
+    deadband : float
+        Levels of skin change below which the crop is left to the global gains.
+    """
+
+    def __init__(self, reference: LightingReference, model: str = "mix", time_constant_s: float = 0.0,
+                 deadband: float = LOCAL_DEADBAND) -> None:
+        if model not in LOCAL_MODELS:
+            raise ValueError(f"model must be one of {LOCAL_MODELS}, got {model!r}")
+        if time_constant_s < 0:
+            raise ValueError("time_constant_s must be >= 0")
+        self.reference, self.model, self.tau, self.deadband = reference, model, time_constant_s, deadband
+        self._shape: Optional[tuple[int, int]] = None
+        self._d: Optional[np.ndarray] = None
+        self._t: Optional[float] = None
+        self.fit = LocalFit()
+
+    def reset(self) -> None:
+        self._d = self._t = None
+        self.fit = LocalFit()
+
+    def _setup(self, shape: tuple[int, int]) -> None:
+        self._shape = shape
+        s = CELL_PX // CELL_SAMPLES
+        self._skin = reference_skin(self.reference, shape)
+        self._cells = self._skin.shape[:2]
+        self._strips = band_mask(shape, self.reference.band)[s // 2 :: s, s // 2 :: s]
+
+    def skin_samples(self, lips: Optional[np.ndarray]) -> np.ndarray:
+        """Which samples of the cell grid are skin: outside the previous frame's dilated mouth
+        (its lip mask with the rows between the lips), or the band strips when there is none."""
+        if lips is None or lips.shape != self._shape or not lips.any():
+            return self._strips
+        s = CELL_PX // CELL_SAMPLES
+        m = lips[s // 2 :: s, s // 2 :: s]
+        # The mouth: every sample between the top and bottom lip pixel of its column.
+        mouth = np.logical_or.accumulate(m, axis=0) & np.logical_or.accumulate(m[::-1], axis=0)[::-1]
+        r = -(-MOUTH_GUARD_PX // s)
+        mouth = cv2.dilate(mouth.view(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)).view(bool)
+        return ~mouth
+
+    def measure(self, crop: np.ndarray, lips: Optional[np.ndarray] = None) -> np.ndarray:
+        """The skin's change from the calibration per cell, shape (cy, cx, 3), B, G, R levels;
+        None when hardly any skin is in view."""
+        if self._shape != crop.shape[:2]:
+            self._setup(crop.shape[:2])
+            self.reset()
+        s = CELL_PX // CELL_SAMPLES
+        self._sub = crop[s // 2 :: s, s // 2 :: s]
+        self._skin_ok = self.skin_samples(lips)
+        med = cell_medians(self._sub, self._skin_ok, self._cells)
+        if np.isfinite(med[..., 0]).mean() < 0.2:  # hardly any skin in view to measure the light on
+            return None
+        return fill_cells(med) - self._skin
+
+    def residual(self, d: np.ndarray) -> float:
+        """90th percentile of the last measured skin samples' distance (mean over B, G, R, levels)
+        from the field ``skin + d`` interpolated between cell centres."""
+        cy, cx = self._cells
+        sub = self._sub
+        at = cv2.resize(np.ascontiguousarray(self._skin + d, np.float32), (cx * CELL_SAMPLES, cy * CELL_SAMPLES),
+                        interpolation=cv2.INTER_LINEAR)[: sub.shape[0], : sub.shape[1]]
+        r = cv2.absdiff(sub.astype(np.float32), at).sum(axis=-1)[self._skin_ok] / 3.0
+        if r.size == 0:
+            return float("inf")
+        k = int(0.9 * (r.size - 1))
+        return float(np.partition(r, k)[k])
+
+    def __call__(self, crop: np.ndarray, t: Optional[float] = None, lips: Optional[np.ndarray] = None) -> np.ndarray:
+        """The crop with the light's variation across it undone (``crop`` itself when the light is
+        uniform over the ROI: that is the global gains' job).
+
+        Parameters
+        ----------
+        crop : ndarray, shape (h, w, 3), uint8 BGR
+        t : float, optional
+            Frame timestamp, seconds (smoothing).
+        lips : ndarray, shape (h, w), bool, optional
+            The previous frame's lip mask in this crop's coordinates.
+        """
+        d = self.measure(crop, lips)
+        if d is None:
+            self.fit = LocalFit(uncorrectable=True, residual=float("inf"))
+            return crop
+        if self._d is not None and t is not None and self._t is not None and t > self._t and self.tau > 0:
+            d = self._d + (1.0 - math.exp(-(t - self._t) / self.tau)) * (d - self._d)
+        self._d, self._t = d, t
+        flat = d.reshape(-1, 3)
+        # Variation across the ROI, per channel; a uniform change is left to the global gains.
+        spread = float((flat.max(axis=0) - flat.min(axis=0)).max())
+        if spread < self.deadband:
+            self.fit = LocalFit(peak=spread)
+            return crop
+        G, B, w = mix_correction(d, self._skin, self.model)
+        max_mix = float(w.max())
+        residual = self.residual(d)
+        ref = self.reference
+        uncorrectable = (max_mix > 1.0 - 1.0 / ref.gain_max
+                         or (ref.local_residual_max > 0 and residual > ref.local_residual_max))
+        self.fit = LocalFit(True, bool(uncorrectable), spread, max_mix, residual)
+        return apply_field(crop, G, B)
+
+
+def reference_skin(reference: LightingReference, shape: tuple[int, int]) -> np.ndarray:
+    """The calibration's skin colour on the cell grid of an ``(h, w)`` crop, shape (cy, cx, 3)."""
+    xs, ys = cell_centres(shape)
+    if reference.skin_poly:
+        coef = np.asarray(reference.skin_poly, np.float64).reshape(3, 6)
+        X, Y = np.meshgrid(xs, ys)
+        return (quad_basis(X, Y) @ coef.T).astype(np.float32)
+    return np.broadcast_to(np.asarray(reference.skin_bgr, np.float32), (len(ys), len(xs), 3)).copy()
+
+
+def apply_field(crop: np.ndarray, G: np.ndarray, B: np.ndarray, cell: int = CELL_PX) -> np.ndarray:
+    """``crop · G + B`` with the per-cell fields interpolated bilinearly between cell centres.
+
+    Parameters
+    ----------
+    crop : ndarray, shape (h, w, 3), uint8 BGR
+    G, B : ndarray, shape (ceil(h/cell), ceil(w/cell), 3)
+        Gain and offset at each cell's centre.
+
+    Returns
+    -------
+    ndarray, shape (h, w, 3), uint8 (rounded, clipped)
+    """
+    h, w = crop.shape[:2]
+    cy, cx = G.shape[:2]
+    size = (cx * cell, cy * cell)  # cv2.resize puts source sample j at the centre of output cell j
+    g = cv2.resize(np.ascontiguousarray(G, np.float32), size, interpolation=cv2.INTER_LINEAR)[:h, :w]
+    b = cv2.resize(np.ascontiguousarray(B, np.float32), size, interpolation=cv2.INTER_LINEAR)[:h, :w]
+    out = cv2.multiply(crop, g, dtype=cv2.CV_32F)
+    cv2.add(out, b, dst=out)
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+class LightingCorrection:
+    """The lighting step of the extraction: the local correction where the light varies across
+    the ROI, then the global gains (on a uniform light they alone act, as before the local step).
+
+    Parameters
+    ----------
+    reference : LightingReference
+    time_constant_s : float
+        Smoothing of the global gains (see :class:`LightingAdapter`).
+    local : bool
+        Correct light that varies across the ROI (:class:`LocalLightingAdapter`).
+    model, local_time_constant_s
+        See :class:`LocalLightingAdapter`.
+    """
+
+    def __init__(self, reference: LightingReference, time_constant_s: float = 0.1, local: bool = True,
+                 model: str = "mix", local_time_constant_s: float = 0.0) -> None:
+        self.reference = reference
+        self.global_gains = LightingAdapter(reference, time_constant_s)
+        self.local = LocalLightingAdapter(reference, model, local_time_constant_s) if local else None
+
+    @property
+    def gains(self) -> np.ndarray:
+        return self.global_gains.gains
+
+    @property
+    def limited(self) -> bool:
+        return self.global_gains.limited
+
+    @property
+    def fit(self) -> LocalFit:
+        return self.local.fit if self.local is not None else LocalFit()
+
+    def reset(self) -> None:
+        self.global_gains.reset()
+        if self.local is not None:
+            self.local.reset()
+
+    def __call__(self, crop: np.ndarray, t: Optional[float] = None, lips: Optional[np.ndarray] = None) -> np.ndarray:
+        """The crop under the calibration light; see :meth:`LocalLightingAdapter.__call__`."""
+        if self.local is not None:
+            crop = self.local(crop, t, lips)  # crop itself unless the light varies across the ROI
+        return self.global_gains(crop, t)
