@@ -41,7 +41,9 @@ from lipcap.errors import DatasetError
 from lipcap.host.calib import LipCalibration, Roi
 from lipcap.host.classifier import KINDS, ProbabilityLUT, fit_classifier
 from lipcap.host.hsi import bgr_to_hsi
-from lipcap.host.metrics import mask_iou
+from lipcap.host.contour import outer_contour
+from lipcap.host.metrics import contour_error, mask_iou
+from lipcap.host.regions import keep_lip_regions
 from lipcap.host.threshold import HSIThresholds, lip_mask
 
 from .lighting import learn_lighting
@@ -242,14 +244,34 @@ def _choose_min_area(frames, roi, masker) -> tuple[int, list[float]]:
 CLASSIFIER_THRESHOLDS = (0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65)
 
 
-def _fit_classifier(crops, masks):
-    """The classifier and, of :data:`CLASSIFIER_THRESHOLDS`, the threshold whose masks agree best
-    (mean IoU) with the labelled ones."""
+def _fit_classifier(crops, masks, min_area, max_area):
+    """The classifier with, of :data:`CLASSIFIER_THRESHOLDS`, the threshold whose masks agree best
+    (mean IoU) with the labelled ones, and the edge plane whose contours follow the labelled
+    outlines closer (the outline of a mask is its contour with the mask itself as the edge plane)."""
     clf = fit_classifier(crops, masks)
     probs = [ProbabilityLUT(clf).probability(c) for c in crops]
     scores = [np.mean([mask_iou(p >= int(np.ceil(t * 255 - 1e-9)), m) for p, m in zip(probs, masks)])
               for t in CLASSIFIER_THRESHOLDS]
-    return replace(clf, threshold=CLASSIFIER_THRESHOLDS[int(np.argmax(scores))])
+    clf = replace(clf, threshold=CLASSIFIER_THRESHOLDS[int(np.argmax(scores))])
+    lut = ProbabilityLUT(clf)
+    errors = {"probability": [], "luma": []}
+    for crop, m, p in zip(crops, masks, probs):
+        reference = outer_contour(crop, m, plane=m.astype(np.float32) * 255)
+        regions = keep_lip_regions(p >= lut.cut, min_area, max_area)
+        if reference is None or not regions.found:
+            continue
+        for name, plane in (("probability", p), ("luma", None)):
+            c = outer_contour(crop, regions.mask, bbox=regions.bbox, plane=plane)
+            if c is not None:
+                errors[name].append(contour_error(c, reference))
+    if errors["luma"] and errors["probability"]:
+        clf = replace(clf, edge_plane=min(errors, key=lambda k: float(np.mean(errors[k]))))
+    return clf
+
+
+def _box_min_area(frames, roi, thr) -> int:
+    """The area threshold the HSI box would get: a first guess for the classifier's own choice."""
+    return _choose_min_area(frames, roi, lambda img: lip_mask(img, thr))[0]
 
 
 def calibrate_thresholds(
@@ -300,7 +322,7 @@ def calibrate_thresholds(
     thr = _box_to_thresholds(best_box)
     crops = [f.image[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w] for f in frames]
     masks = [f.mask[roi.y : roi.y + roi.h, roi.x : roi.x + roi.w] for f in frames]
-    clf = _fit_classifier(crops, masks) if classifier == "lab-gmm" else None
+    clf = _fit_classifier(crops, masks, _box_min_area(frames, roi, thr), None) if classifier == "lab-gmm" else None
     masker = ProbabilityLUT(clf) if clf is not None else (lambda img: lip_mask(img, thr))
     min_area, per_frame = _choose_min_area(frames, roi, masker)
     lighting = learn_lighting(crops, masks, masker if clf is not None else thr, min_area)

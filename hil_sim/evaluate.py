@@ -29,7 +29,7 @@ class SyntheticScore:
 
 def score_synthetic(lips: str = "natural", n_calib: int = 15, n_test: int = 100,
                     calib_seed: int = 101, test_seed: int = 202, subject: int = 3,
-                    n_pixel_level: int = 20) -> SyntheticScore:
+                    n_pixel_level: int = 20, classifier: str = "lab-gmm") -> SyntheticScore:
     """Calibrate on ``n_calib`` frames of one sequence, score ``n_test`` frames of another.
 
     Both sequences show the same synthetic ``subject`` (thresholds are
@@ -38,7 +38,7 @@ def score_synthetic(lips: str = "natural", n_calib: int = 15, n_test: int = 100,
     """
     train = [LabelledFrame(f"{k:04d}", f.image, f.lip_mask) for k, f in
              enumerate(generate_sequence(n_calib, seed=calib_seed, lips=lips, subject=subject))]
-    result = calibrate_thresholds(train)
+    result = calibrate_thresholds(train, classifier=classifier)
     extractor = Extractor(result.calibration)
     errors, pixel = [], []
     for f in generate_sequence(n_test, seed=test_seed, lips=lips, subject=subject):

@@ -150,11 +150,11 @@ def main_bench_accuracy(args: argparse.Namespace) -> int:
     from lipcap.hil_sim.evaluate import score_synthetic
 
     print(f"lipcap bench accuracy — synthetic 320x240, calibrated on {args.calib_frames} frames of one "
-          f"sequence, scored on {args.frames} frames of another (same subject)")
+          f"sequence, scored on {args.frames} frames of another (same subject); classifier {args.classifier}")
     print(f"  {'lips':<9}{'median px':>10}{'p95 px':>9}{'max px':>9}{'found':>8}{'pixel-level median':>20}")
     out = {}
     for lips in args.lips:
-        s = score_synthetic(lips, n_calib=args.calib_frames, n_test=args.frames)
+        s = score_synthetic(lips, n_calib=args.calib_frames, n_test=args.frames, classifier=args.classifier)
         e = s.errors
         row = {"median_px": float(np.median(e)), "p95_px": float(np.percentile(e, 95)),
                "max_px": float(e.max()), "found": s.found_fraction,

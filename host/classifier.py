@@ -35,6 +35,7 @@ from lipcap.errors import DatasetError
 from .validate import check_bgr_image
 
 KINDS = ("hsi-box", "lab-gmm")
+EDGE_PLANES = ("probability", "luma")
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -95,6 +96,11 @@ class ColourClassifier:
         A pixel is lip when its (smoothed) posterior is at least this, in (0, 1).
     smooth_sigma : float
         Gaussian blur of the posterior map before the threshold, pixels (0: none).
+    edge_plane : str
+        Where the contour's sub-pixel edges are found: ``"probability"`` (the
+        posterior map: real lips, whose luma edge has shadows of its own) or
+        ``"luma"`` (sharp edges whose chroma is blurred by 4:2:0 subsampling);
+        calibration picks the one that reproduces its masks' outlines better.
     """
 
     lip: GaussianMixture
@@ -102,6 +108,7 @@ class ColourClassifier:
     prior: float
     threshold: float = 0.5
     smooth_sigma: float = 0.0
+    edge_plane: str = "probability"
     kind: str = "lab-gmm"
 
     def __post_init__(self) -> None:
@@ -111,6 +118,8 @@ class ColourClassifier:
             raise ValueError(f"prior must be in (0, 1), got {self.prior}")
         if not 0.0 < self.threshold < 1.0:
             raise ValueError(f"threshold must be in (0, 1), got {self.threshold}")
+        if self.edge_plane not in EDGE_PLANES:
+            raise ValueError(f"edge_plane must be one of {', '.join(EDGE_PLANES)}, got {self.edge_plane!r}")
         if not (0.0 <= self.smooth_sigma <= 5.0):
             raise ValueError(f"smooth_sigma must be within [0, 5] pixels, got {self.smooth_sigma}")
 

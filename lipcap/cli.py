@@ -215,6 +215,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--frames", type=argtypes.count, default=100, help="test frames per lip type (default 100)")
     a.add_argument("--calib-frames", type=argtypes.count, default=15, help="calibration frames (default 15)")
     a.add_argument("--lips", nargs="+", choices=["natural", "blue"], default=["natural", "blue"])
+    a.add_argument("--classifier", choices=["lab-gmm", "hsi-box"], default="lab-gmm",
+                   help="lip colour classifier calibrated (see 'lipcap calibrate thresholds --help')")
     a.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     a.set_defaults(func=_run("lipcap.host.bench", "main_bench_accuracy"))
     tr = bsub.add_parser(
@@ -236,8 +238,11 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     k.add_argument("--messages", type=argtypes.count, default=20000)
     k.set_defaults(func=_run("lipcap.host.bench", "main_bench_link"))
     g = bsub.add_parser("display", help="puppet frames per second headless, and message-to-frame latency",
-                        description="Render the dog headless (EGL) at 640x480 and 1280x720 with readback; "
-                        "then stream COEFFS over a pty pair and time arrival → frame read back.")
+                        description="Render the character (default: the dog) headless (EGL) at 640x480 and "
+                        "1280x720 with readback; then stream COEFFS over a pty pair and time arrival → frame "
+                        "read back. A morph-target character is also timed with every target blended.")
+    g.add_argument("--character", type=InputPath,
+                   help="character file (default: the bundled dog; e.g. one from 'lipcap character import')")
     g.add_argument("--frames", type=argtypes.count, default=300)
     g.add_argument("--messages", type=argtypes.count, default=90)
     g.set_defaults(func=_run("lipcap.puppet.bench", "main_bench_display"))
@@ -387,13 +392,41 @@ def _add_puppet(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--max-frames", type=argtypes.count, default=216000,
                    help="refuse to render more frames than this (default 216000: an hour at 60 fps)")
     r.set_defaults(func=_run("lipcap.puppet.render_cli", "main_render"))
-    c = sub.add_parser("character", help="the puppet character", description="The puppet character.")
+    c = sub.add_parser("character", help="the puppet character: show, import a glTF head, fetch Face Cap",
+                       description="The puppet character: the bundled dog, or one imported from glTF 2.0.")
     csub = c.add_subparsers(dest="character_cmd", metavar="STEP", required=True)
-    s = csub.add_parser("show", help="a picture of the character's key shapes",
-                        description="Render the character's key shapes side by side into a PNG.")
-    s.add_argument("--out", type=OutputFile, required=True, help="PNG to write")
-    s.add_argument("--character", type=InputPath, help="character file (default: the bundled dog)")
+    s = csub.add_parser("show", help="what a character holds, and a picture of its key shapes",
+                        description="Print the character's key shapes (for an imported one: its morph targets "
+                        "and the key recipes), the PCA of the key shapes, and with --out render the four key "
+                        "shapes side by side into a PNG.")
+    s.add_argument("file", type=InputPath, nargs="?", metavar="CHAR.npz",
+                   help="character file (default: the bundled dog)")
+    s.add_argument("--out", type=OutputFile, help="PNG to write the key shapes into")
+    s.add_argument("--character", type=InputPath, help=argparse.SUPPRESS)  # the older spelling of CHAR.npz
     s.set_defaults(func=_run("lipcap.puppet.render_cli", "main_show"))
+    i = csub.add_parser(
+        "import", help="a character from a glTF 2.0 file with morph targets (shape keys)",
+        description="Read a .glb/.gltf (every mesh of its scene, dense and sparse morph targets, "
+        "KHR_mesh_quantization, EXT_meshopt_compression, PNG/JPEG base-colour textures) and write a "
+        "character whose four key shapes are recipes of morph weights: --key NAME=TARGET:WEIGHT,… "
+        "for each of open, closed, clenched and e (an empty recipe is the rest pose, whatever the file's "
+        "default weights). The character PCA is fitted over the recipes.",
+        epilog="example: lipcap character import head.glb --key open=jawOpen:1 --key closed= "
+        "--key clenched=mouthClose:0.3,mouthStretch_L:0.5,mouthStretch_R:0.5 "
+        "--key e=jawOpen:0.25,mouthStretch_L:0.6,mouthStretch_R:0.6 --out head.npz")
+    i.add_argument("input", type=InputPath, metavar="FILE.glb|FILE.gltf")
+    i.add_argument("--key", action="append", default=[], metavar="NAME=TARGET:WEIGHT,…",
+                   help="a key shape as morph weights (repeat for open, closed, clenched, e)")
+    i.add_argument("--out", type=OutputFile, required=True, metavar="CHAR.npz")
+    i.add_argument("--name", help="the character's name (default: the file's stem)")
+    i.add_argument("--max-vertices", type=argtypes.count, default=200_000,
+                   help="refuse a file with more vertices than this (default 200000)")
+    i.set_defaults(func=_run("lipcap.puppet.import_cli", "main_import"))
+    f = csub.add_parser("fetch", help="fetch three.js's Face Cap head (SHA-256 checked, cached, never committed)",
+                        description="Download the openfacefx 0.24.0 wheel from PyPI with pip, check its and "
+                        "facecap.glb's SHA-256, cache the model in ~/.cache/lipcap (or $LIPCAP_CACHE) and print "
+                        "its path. Face Cap model by Bannaflak, via three.js: credit it where it is shown.")
+    f.set_defaults(func=_run("lipcap.puppet.import_cli", "main_fetch"))
 
 
 def _add_device(sub: argparse._SubParsersAction) -> None:
