@@ -13,6 +13,17 @@ from .gl import Offscreen, headless_context
 from .scene import PuppetScene
 
 
+class _AllTargets:
+    """A character stand-in whose every pose has the given morph weights (the bench's worst case)."""
+
+    def __init__(self, character, weights: np.ndarray) -> None:
+        self.n_components = character.n_components
+        self._weights = weights
+
+    def weights(self, alpha) -> np.ndarray:
+        return self._weights
+
+
 def main_bench_display(args: argparse.Namespace) -> int:
     from lipcap.link.codec import FLAG_FOUND, coeffs
     from lipcap.link.transport import Receiver, Sender
@@ -20,11 +31,18 @@ def main_bench_display(args: argparse.Namespace) -> int:
 
     from .pose import PoseFollower
 
-    dog = Character.load(default_character_path())
+    dog = Character.load(args.character or default_character_path())  # "dog": whichever character is timed
     ctx = headless_context()
     scene = PuppetScene(ctx, dog)
-    print(f"lipcap bench display — {ctx.info['GL_RENDERER']}, {dog.n_vertices} vertices; frames/s with "
-          f"the pixels read back (a display that records, --out) and only drawn (a display that does not)")
+    model = scene.model
+    print(f"lipcap bench display — {ctx.info['GL_RENDERER']}, {dog.name}: {model.n_vertices} vertices, "
+          f"{model.triangles.shape[0]} triangles, {len(model.parts)} parts, {model.n_targets} morph targets; "
+          f"frames/s with the pixels read back (a display that records, --out) and only drawn (a display that "
+          f"does not)")
+    if getattr(dog, "meta", {}).get("credit"):
+        print(f"  {dog.meta['credit']}")
+    _active = [scene.active_weights(dog.key_coefficients(k))[0].size for k in dog.key_names]
+    print(f"  morph targets blended per pose (non-zero weights): {min(_active)}–{max(_active)}")
     print(f"  {'size':<10}{'antialiasing':>14}{'read back':>11}{'drawn':>9}")
     for size in ((640, 480), (1280, 720)):
         for samples in (4, 0):
@@ -44,6 +62,30 @@ def main_bench_display(args: argparse.Namespace) -> int:
             target.release()
             aa = f"{target.samples}x MSAA" if target.samples > 1 else "none"
             print(f"  {size[0]}x{size[1]:<6}{aa:>14}{row[0]:>11.1f}{row[1]:>9.1f}")
+
+    if model.n_targets > max(_active):
+        # The worst case: every target blended at once (weights no key recipe gives, set directly).
+        rng = np.random.default_rng(0)
+        weights = rng.uniform(0.05, 0.3, model.n_targets)
+        scene.character = _AllTargets(dog, weights)
+        size = (640, 480)
+        target = Offscreen(ctx, size, samples=4)
+        n_all = scene.active_weights(())[0].size
+        row = []
+        for done in (target.read, target.finish):
+            for _ in range(5):
+                target.use()
+                scene.draw((), size)
+                done()
+            t0 = time.perf_counter()
+            for _ in range(args.frames):
+                target.use()
+                scene.draw((), size)
+                done()
+            row.append(args.frames / (time.perf_counter() - t0))
+        target.release()
+        scene.character = dog
+        print(f"  640x480    4x MSAA, all {n_all} targets blended: {row[0]:.1f} read back, {row[1]:.1f} drawn")
 
     # Latency: a COEFFS message arrives on a pty (115200 baud) → the first frame read back that shows it.
     size = (640, 480)

@@ -11,13 +11,19 @@ A character file (``.npz``, format ``lipcap.character`` version 1) holds
 - a JSON header: names of the key shapes, the neutral key, provenance.
 
 Any shape is ``f_cg = mean + components.T @ (std * α_cg)``.
+
+An imported glTF character (``lipcap character import``) is another format,
+``lipcap.morph-character`` (:mod:`lipcap.puppet.morph_character`): its key shapes are
+morph-weight recipes and its PCA is over those. :meth:`Character.load` opens either; both offer
+the same coefficients, identity and :meth:`render_model` to the mapping, the link and the display.
 """
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -55,7 +61,7 @@ class Character:
     @classmethod
     def from_keys(cls, name: str, triangles: np.ndarray, colours: np.ndarray,
                   key_names: Sequence[str], keys: np.ndarray, neutral: str = "closed",
-                  meta: dict[str, Any] | None = None) -> "Character":
+                  meta: dict[str, Any] | None = None) -> Character:
         """Build a character from its key shapes, fitting their PCA (all components kept)."""
         keys = np.asarray(keys, dtype=np.float64)
         if keys.ndim != 3 or keys.shape[2] != 2 or keys.shape[0] != len(key_names):
@@ -98,6 +104,35 @@ class Character:
         a[: alpha.size] = alpha
         return (self.mean + (a * self.std) @ self.components).reshape(-1, 2)
 
+    def weights(self, alpha) -> np.ndarray:
+        """The renderer's morph weights for coefficients α_cg: the dog's morph targets are its
+        components' offsets (one SD each), so its weights are α_cg itself (n_cg,), zero-padded."""
+        a = np.zeros(self.n_components)
+        vals = np.asarray(alpha, dtype=np.float64).ravel()[: self.n_components]
+        a[: vals.size] = vals
+        return a
+
+    def render_model(self):
+        """The dog as the renderer draws every character (:class:`~lipcap.puppet.render_model.RenderModel`):
+        one flat, unlit, vertex-coloured part at z = 0 in painter's order, its PCA offsets as morph targets."""
+        from .render_model import RenderModel, RenderPart
+
+        v = self.n_vertices
+        flat = np.zeros((v, 3), np.float32)
+        pos = flat.copy()
+        pos[:, :2] = self.mean.reshape(v, 2)
+        targets = np.zeros((self.n_components, v, 3), np.float32)
+        targets[:, :, :2] = self.offsets()
+        normals = flat.copy()
+        normals[:, 2] = 1.0
+        lo, hi = self.keys.min(axis=(0, 1)), self.keys.max(axis=(0, 1))
+        centre, half = (lo + hi) / 2, (hi - lo) / 2 * 1.08  # a margin round every pose
+        return RenderModel(pos, normals, np.zeros((v, 2), np.float32),
+                           np.hstack([self.colours, np.ones((v, 1))]).astype(np.float32),
+                           np.asarray(self.triangles, np.int32), targets, np.zeros_like(targets),
+                           [RenderPart(0, self.triangles.shape[0], (1.0, 1.0, 1.0, 1.0), unlit=True)], [],
+                           np.r_[centre - half, 0.0], np.r_[centre + half, 0.0])
+
     def identity(self) -> str:
         """A short hash of the character's source geometry (what HELLO and mapping files name).
 
@@ -121,8 +156,9 @@ class Character:
             "explained_variance_ratio": self.explained_variance_ratio}, compressed=True)
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "Character":
-        """Read a character file.
+    def load(cls, path: str | os.PathLike):
+        """Read a character file: a :class:`Character`, or for a file of ``lipcap character import`` a
+        :class:`~lipcap.puppet.morph_character.MorphCharacter` (the same interface).
 
         Raises
         ------
@@ -130,6 +166,11 @@ class Character:
             If it is missing, damaged, of another format or version, or inconsistent.
         """
         path = Path(path)
+        from .morph_character import FORMAT as MORPH_FORMAT
+        from .morph_character import MorphCharacter, file_format
+
+        if file_format(path) == MORPH_FORMAT:
+            return MorphCharacter.load(path)
         names = ("triangles", "colours", "keys", "mean", "components", "std", "coefficients",
                  "explained_variance_ratio")
         header, arr = read_versioned_npz(path, FORMAT, VERSION, names, "character")

@@ -48,8 +48,11 @@ class Offscreen:
             raise DisplayError(f"render size {w}x{h} is too small")
         self.ctx, self.size = ctx, (int(w), int(h))
         self.samples = min(samples, ctx.max_samples)
-        self._plain = ctx.framebuffer(color_attachments=[ctx.renderbuffer(self.size, 4)])
-        self._ms = (ctx.framebuffer(color_attachments=[ctx.renderbuffer(self.size, 4, samples=self.samples)])
+        # Each drawn framebuffer has a depth buffer: characters are depth-tested.
+        self._plain = ctx.framebuffer(color_attachments=[ctx.renderbuffer(self.size, 4)],
+                                      depth_attachment=ctx.depth_renderbuffer(self.size))
+        self._ms = (ctx.framebuffer(color_attachments=[ctx.renderbuffer(self.size, 4, samples=self.samples)],
+                                    depth_attachment=ctx.depth_renderbuffer(self.size, samples=self.samples))
                     if self.samples > 1 else self._plain)
 
     def use(self):
@@ -77,6 +80,7 @@ class Offscreen:
         # and rebinding a deleted one is GL_INVALID_OPERATION.
         self.ctx.detect_framebuffer(0).use()
         for fbo in {id(f): f for f in (self._ms, self._plain)}.values():
-            for att in fbo.color_attachments:
-                att.release()
+            for att in (*fbo.color_attachments, fbo.depth_attachment):
+                if att is not None:
+                    att.release()
             fbo.release()

@@ -450,6 +450,8 @@ def _read_scene(gltf, doc: dict, dec: _Decoder, path: Path, warnings: list[str],
                 defaults[nm] = float(weights[k]) if weights is not None and k < len(weights) else 0.0
         lin = world[:3, :3]
         normal_m = np.linalg.inv(lin).T if abs(np.linalg.det(lin)) > 1e-300 else lin
+        # Unit determinant: normals are renormalised, but normal deltas add to them as they are.
+        normal_m = normal_m / abs(np.linalg.det(normal_m)) ** (1 / 3)
         for p_i, prim in enumerate(mesh.primitives):
             label = f"{mesh.name or f'mesh{mesh_i}'}/{p_i} (node {node_i})"
             mode = 4 if prim.mode is None else prim.mode

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from lipcap.link.codec import FLAG_FOUND, STATUS, STATUS_NO_LIPS, Message, coeffs
 from tqdm import tqdm
 
 from lipcap.errors import ConfigError, FileFormatError
-from lipcap.link.codec import FLAG_FOUND, STATUS, STATUS_NO_LIPS, Message, coeffs
 from lipcap.jsonlines import read_pose_lines
 from lipcap.outputs import atomic_file
 
@@ -87,8 +87,8 @@ def main_render(args: argparse.Namespace) -> int:
     return 0
 
 
-def key_sheet(character: Character, size: tuple[int, int] = (320, 280)) -> np.ndarray:
-    """The character's key shapes side by side, labelled (BGR)."""
+def key_sheet(character, size: tuple[int, int] = (320, 280), credit: str | None = None) -> np.ndarray:
+    """The character's key shapes side by side, labelled (BGR); ``credit`` along the bottom."""
     ctx = headless_context()
     scene = PuppetScene(ctx, character)
     target = Offscreen(ctx, size)
@@ -99,15 +99,59 @@ def key_sheet(character: Character, size: tuple[int, int] = (320, 280)) -> np.nd
         tile = cv2.cvtColor(target.read(), cv2.COLOR_RGB2BGR)
         cv2.putText(tile, name, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (40, 40, 40), 2, cv2.LINE_AA)
         tiles.append(tile)
-    return np.hstack(tiles)
+    scene.release()
+    target.release()
+    sheet = np.hstack(tiles)
+    if credit:
+        cv2.putText(sheet, credit, (10, size[1] - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (60, 60, 60), 1, cv2.LINE_AA)
+    return sheet
+
+
+def describe(character) -> str:
+    """What ``lipcap character show`` prints: key shapes (recipes for a morph character) and their PCA."""
+    ratios = ", ".join(f"{100 * r:.2f} %" for r in character.explained_variance_ratio)
+    lines = []
+    if hasattr(character, "recipes"):
+        g = character.geometry
+        m = character.meta
+        lines.append(f"{character.name}: imported from {m.get('source')} (sha256 {str(m.get('source_sha256'))[:16]}…), "
+                     f"{len(g.parts)} parts, {g.n_vertices} vertices, {g.triangles.shape[0]} triangles, "
+                     f"{len(g.textures)} textures; identity {character.identity()}")
+        lines.append(f"  morph targets ({len(character.target_names)}): {', '.join(character.target_names)}")
+        lo, hi = character.weight_range
+        lines.append(f"  key recipes (morph weights; weights from α_cg are clipped to [{lo:g}, {hi:g}]):")
+        for name, rec in zip(character.key_names, character.recipes):
+            used = ", ".join(f"{t}:{w:g}" for t, w in zip(character.target_names, rec) if w) or "(rest pose)"
+            lines.append(f"    {name:<9} {used}")
+        defaults = m.get("file_default_weights") or {}
+        if defaults:
+            lines.append(f"  the file's default weights ({len(defaults)} non-zero) are not the rest pose here")
+        for w in m.get("warnings", []):
+            lines.append(f"  warning: {w}")
+    else:
+        lines.append(f"{character.name}: {character.n_vertices} vertices, {character.triangles.shape[0]} "
+                     f"triangles (2-D, its key shapes as vertex positions); identity {character.identity()}")
+    lines.append(f"  key PCA: {character.n_components} components explain {ratios}")
+    lines.append(f"  {'key':<9} α_cg (SD)")
+    for name in character.key_names:
+        lines.append(f"    {name:<9} {np.round(character.key_coefficients(name), 3).tolist()}"
+                     + ("   (neutral)" if name == character.neutral else ""))
+    if hasattr(character, "recipes"):
+        for i, comp in enumerate(character.components):
+            top = np.argsort(-np.abs(comp))[:4]
+            lines.append(f"  e{i + 1} (SD {character.std[i]:.3f} in weight): " + ", ".join(
+                f"{character.target_names[j]} {comp[j]:+.3f}" for j in top if abs(comp[j]) > 1e-9))
+    if character.meta.get("credit"):
+        lines.append(f"  {character.meta['credit']}")
+    return "\n".join(lines)
 
 
 def main_show(args: argparse.Namespace) -> int:
-    character = Character.load(args.character or default_character_path())
-    with atomic_file(args.out) as tmp:
-        if not cv2.imwrite(str(tmp), key_sheet(character)):
-            raise FileFormatError(f"cannot write {args.out} (a .png or .jpg name?)")
-    ratios = ", ".join(f"{100 * r:.2f} %" for r in character.explained_variance_ratio)
-    print(f"{character.name}: {character.n_vertices} vertices, key shapes {', '.join(character.key_names)}; "
-          f"components explain {ratios}")
+    character = Character.load(args.file or args.character or default_character_path())
+    print(describe(character))
+    if args.out:
+        with atomic_file(args.out) as tmp:
+            if not cv2.imwrite(str(tmp), key_sheet(character, credit=character.meta.get("credit"))):
+                raise FileFormatError(f"cannot write {args.out} (a .png or .jpg name?)")
+        print(f"wrote {args.out}", file=sys.stderr)
     return 0
