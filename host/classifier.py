@@ -214,23 +214,48 @@ def _upsample(grid: np.ndarray, axis: int) -> np.ndarray:
     return np.take(grid, i0, axis=axis) * (1 - f) + np.take(grid, i0 + 1, axis=axis) * f
 
 
+_REFINE = 8  # cells whose corners differ by more than this (of 255) are evaluated colour by colour
+
+
+def _exact(clf: ColourClassifier, bgr: np.ndarray) -> np.ndarray:
+    return np.round(clf.posterior(bgr_to_lab(bgr).astype(np.float64)) * 255.0).astype(np.uint8)
+
+
 @functools.lru_cache(maxsize=4)
 def _table(key: str, clf: ColourClassifier) -> np.ndarray:
     """The 2^24 table of ``round(255 P(lip))``, index ``B | G << 8 | R << 16``.
 
-    The posterior of a mixture is smooth in colour, so it is evaluated on a
-    65³ grid and interpolated (trilinear) to every colour: 0.3 s instead of
-    the ~10 s that evaluating 2^24 colours takes.
+    The posterior is evaluated on a 65³ grid of colours and interpolated
+    (trilinear) to every colour; grid cells where it changes steeply (the
+    decision boundary of tight colour models) are then evaluated colour by
+    colour. About a second instead of the ~10 s of 2^24 evaluations.
     """
     del key  # the cache key; the classifier itself is hashable but slow to hash
-    levels = np.round(np.linspace(0.0, 255.0, _GRID)).astype(np.uint8)
+    levels = np.round(np.linspace(0.0, 255.0, _GRID)).astype(np.int64)
     r, g, b = np.meshgrid(levels, levels, levels, indexing="ij")
-    bgr = np.stack([b, g, r], axis=-1).reshape(-1, 3)
+    bgr = np.stack([b, g, r], axis=-1).reshape(-1, 3).astype(np.uint8)
     p = clf.posterior(bgr_to_lab(bgr).astype(np.float64)).astype(np.float32).reshape(_GRID, _GRID, _GRID)
-    # Levels are rounded to integers on the grid; the interpolation treats them as evenly spaced,
-    # an error below 0.5 level.
-    full = _upsample(_upsample(_upsample(p, 2), 1), 0)
-    table = np.round(full.reshape(-1) * np.float32(255.0)).astype(np.uint8)
+    # Levels are rounded to integers on the grid; the interpolation treats them as evenly spaced.
+    table = np.round(_upsample(_upsample(_upsample(p, 2), 1), 0).reshape(-1) * np.float32(255.0))
+    table = table.astype(np.uint8)
+    corners = np.stack([p[i : _GRID - 1 + i, j : _GRID - 1 + j, k : _GRID - 1 + k]
+                        for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    steep = np.argwhere((corners.max(0) - corners.min(0)) * 255.0 > _REFINE)  # (M, 3) cell (r, g, b)
+    if steep.size:
+        off = np.arange(5)
+        lo, hi = levels[steep], levels[steep + 1]  # cell spans [lo, hi) (the last one includes 255)
+        hi = np.where(hi == 255, 256, hi)
+        cr, cg, cb = (lo[:, a, None] + off[None, :] for a in range(3))
+        okr, okg, okb = (c < hi[:, a, None] for a, c in enumerate((cr, cg, cb)))
+        keep = okr[:, :, None, None] & okg[:, None, :, None] & okb[:, None, None, :]
+        shape = keep.shape
+        code = ((np.broadcast_to(cr[:, :, None, None], shape) << 16)
+                | (np.broadcast_to(cg[:, None, :, None], shape) << 8)
+                | np.broadcast_to(cb[:, None, None, :], shape))[keep]
+        code = np.unique(code)
+        colours = np.stack([code & 0xFF, (code >> 8) & 0xFF, code >> 16], axis=-1).astype(np.uint8)
+        for start in range(0, len(code), 1 << 20):
+            table[code[start : start + (1 << 20)]] = _exact(clf, colours[start : start + (1 << 20)])
     table.setflags(write=False)
     return table
 
