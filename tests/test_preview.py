@@ -6,12 +6,10 @@ import os
 import re
 import select
 import shutil
-import signal
 import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -20,7 +18,7 @@ import pytest
 from lipcap.cli import main
 from lipcap.errors import InputArrayError
 from lipcap.hil_sim.recording import bundled_recording
-from lipcap.preview import (CHAR_BAR, CONTOUR, HEADER_PX, LIP_BAR, BAR_RANGE_SD, PreviewLayout, PreviewView,
+from lipcap.preview import (BAR_RANGE_SD, CHAR_BAR, CONTOUR, HEADER_PX, LIP_BAR, PreviewLayout, PreviewView,
                             compose_preview)
 
 REC = bundled_recording()
@@ -120,8 +118,8 @@ def test_bars_scale_with_the_coefficients():
     # Doubling a coefficient doubles its bar.
     twice = compose_preview(PreviewView(img, origin, contour, "tracking", coefficients=np.array(lip) * 2,
                                         character=np.array(char)))
-    lo1, hi1 = _bar_extent(out, rows[0], LIP_BAR)
-    lo2, hi2 = _bar_extent(twice, rows[0], LIP_BAR)
+    hi1 = _bar_extent(out, rows[0], LIP_BAR)[1]
+    hi2 = _bar_extent(twice, rows[0], LIP_BAR)[1]
     assert abs((hi2 - cx) - 2 * (hi1 - cx)) <= 2
 
 
@@ -145,7 +143,7 @@ def test_state_light_and_prompt_change_their_own_regions():
 
 
 def test_bad_views_are_refused():
-    img, origin, contour = _lips_picture()
+    img = _lips_picture()[0]
     with pytest.raises(InputArrayError, match="uint8"):
         compose_preview(PreviewView(img.astype(float)))
     with pytest.raises(InputArrayError, match=r"\(N, 2\)"):
