@@ -334,6 +334,11 @@ def import_gltf(path: str | os.PathLike, keys: dict[str, str], name: str | None 
     from .facecap import SHA256 as FACECAP_SHA256
     from .gltf import MAX_VERTICES, read_gltf
 
+    path = Path(path)
+    model = read_gltf(path, max_vertices=max_vertices or MAX_VERTICES)
+    if not model.target_names:
+        raise FileFormatError(f"{path}: no morph targets (shape keys): export the mesh with its shape keys "
+                              "(Blender: glTF export, Data > Shape Keys)")
     missing = [k for k in KEY_NAMES if k not in keys]
     extra = [k for k in keys if k not in KEY_NAMES]
     if extra:
@@ -341,11 +346,6 @@ def import_gltf(path: str | os.PathLike, keys: dict[str, str], name: str | None 
     if missing:
         raise ConfigError(f"give every key shape: --key {' --key '.join(k + '=…' for k in missing)} is missing "
                           "(an empty recipe, e.g. --key closed=, is the rest pose)")
-    path = Path(path)
-    model = read_gltf(path, max_vertices=max_vertices or MAX_VERTICES)
-    if not model.target_names:
-        raise FileFormatError(f"{path}: no morph targets (shape keys): export the mesh with its shape keys "
-                              "(Blender: glTF export, Data > Shape Keys)")
     recipes = np.zeros((len(KEY_NAMES), len(model.target_names)))
     parsed = {}
     for j, key in enumerate(KEY_NAMES):

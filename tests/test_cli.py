@@ -16,7 +16,7 @@ COMMANDS = [[], ["demo"], ["extract"], ["calibrate"], ["calibrate", "thresholds"
             ["bench"], ["bench", "extract"], ["bench", "accuracy"], ["footage"], ["footage", "fetch"], ["footage", "evaluate"],
             ["bench", "link"], ["bench", "tracker"], ["bench", "motion"], ["link"], ["link", "selftest"], ["link", "encode"], ["link", "decode"],
             ["calibrate", "shape"], ["calibrate", "mapping"], ["bench", "display"], ["display"], ["render"],
-            ["character"], ["character", "show"], ["pipeline"], ["pipeline", "show"], ["replay"],
+            ["character"], ["character", "show"], ["character", "import"], ["character", "fetch"], ["pipeline"], ["pipeline", "show"], ["replay"],
             ["bench", "sim"], ["bench", "e2e"], ["bench", "automasks"], ["bench", "enroll"], ["record"], ["run"],
             ["enroll"], ["profile"], ["profile", "show"]]
 
