@@ -14,9 +14,10 @@ from lipcap.errors import InputArrayError
 
 from .calib import LipCalibration, Roi
 from .classifier import ProbabilityLUT
-from .contour import outer_contour
+from .contour import lip_edges, outline
 from .lighting import LightingCorrection
 from .regions import keep_lip_regions
+from .shape_fit import constrain_edges
 from .threshold import ThresholdLUT, lip_mask
 from .validate import check_bgr_image
 
@@ -48,6 +49,8 @@ class Extraction:
     at_roi_edge : bool
         The kept lip regions touch the ROI's border: the mouth reaches beyond
         the calibrated ROI and the contour there is the ROI's edge, not the lip's.
+    shape_replaced : int
+        Edge columns the lip shape model replaced (:mod:`lipcap.host.shape_fit`; 0 without a model).
     """
 
     found: bool
@@ -59,6 +62,7 @@ class Extraction:
     light_local: bool = False
     light_uncorrectable: bool = False
     at_roi_edge: bool = False
+    shape_replaced: int = 0
 
 
 def crop_roi(image: np.ndarray, roi: Roi) -> np.ndarray:
@@ -107,6 +111,7 @@ def extract_contour(
     timings: dict | None = None,
     roi: Roi | None = None,
     adjust=None,
+    shape_model=None,
 ) -> Extraction:
     """Outer lip contour of one frame.
 
@@ -138,6 +143,9 @@ def extract_contour(
     adjust : callable, optional
         ``adjust(crop) -> crop`` applied to the ROI crop before thresholding (an
         :class:`Extractor` passes its lighting correction).
+    shape_model : LipShapeModel, optional
+        Edge columns this model cannot explain are replaced by its own
+        (:mod:`lipcap.host.shape_fit`); its N must equal ``n_points``.
 
     Returns
     -------
@@ -167,15 +175,26 @@ def extract_contour(
                        regions=t2 - t1, contour=0.0)
     if not regions.found:
         return Extraction(False, None, regions.mask, roi)
-    contour = outer_contour(crop, regions.mask, n_points, subpixel=subpixel, bbox=regions.bbox, plane=plane)
-    if timings is not None:
-        timings["contour"] = time.perf_counter() - t2
-    if contour is None:
+    edges = lip_edges(crop, regions.mask, subpixel=subpixel, bbox=regions.bbox, plane=plane)
+    if edges is None:
+        if timings is not None:
+            timings["contour"] = time.perf_counter() - t2
         return Extraction(False, None, regions.mask, roi)
+    # Input-frame coordinates from here on: the shape model's.
+    edges = replace(edges, x=edges.x + roi.x, top=edges.top + roi.y, bottom=edges.bottom + roi.y,
+                    left=edges.left + (roi.x, roi.y), right=edges.right + (roi.x, roi.y))
+    t3 = time.perf_counter()
+    replaced = 0
+    if shape_model is not None:
+        fit = constrain_edges(edges, shape_model)
+        edges, replaced = fit.edges, fit.replaced
+    contour = outline(edges, n_points)
+    if timings is not None:
+        timings["contour"] = t3 - t2
+        timings["shape_fit"] = time.perf_counter() - t3
     x0, y0, x1, y1 = regions.bbox
     edge = x0 == 0 or y0 == 0 or x1 == roi.w - 1 or y1 == roi.h - 1
-    contour = contour + np.array([roi.x, roi.y], dtype=np.float64)
-    return Extraction(True, contour, regions.mask, roi, at_roi_edge=bool(edge))
+    return Extraction(True, contour, regions.mask, roi, at_roi_edge=bool(edge), shape_replaced=replaced)
 
 
 class Extractor:
@@ -199,13 +218,20 @@ class Extractor:
     local_lighting : bool
         Also correct light that varies across the ROI (a projector band), measured on the skin
         around the previous frame's lips (:class:`~lipcap.host.lighting.LocalLightingAdapter`).
+    shape_model : LipShapeModel, optional
+        Constrain each contour by this lip shape model (:mod:`lipcap.host.shape_fit`).
     """
 
     def __init__(self, calib: LipCalibration, n_points: int = 200, subpixel: bool = True,
-                 adapt_lighting: bool = True, lighting_tau_s: float = 0.1, local_lighting: bool = False) -> None:
+                 adapt_lighting: bool = True, lighting_tau_s: float = 0.1, local_lighting: bool = False,
+                 shape_model=None) -> None:
         if n_points < 4 or n_points % 2:
             raise InputArrayError(f"n_points must be an even number >= 4, got {n_points}")
+        if shape_model is not None and shape_model.n_points != n_points:
+            raise InputArrayError(f"the lip shape model has {shape_model.n_points}-point contours, "
+                                  f"the extractor makes {n_points}")
         self.calib = calib
+        self.shape_model = shape_model
         self.n_points = n_points
         self.subpixel = subpixel
         self._lut = (ProbabilityLUT(calib.classifier) if calib.classifier is not None
@@ -228,7 +254,7 @@ class Extractor:
                                   f"{self.calib.frame_size[0]}x{self.calib.frame_size[1]} frames: "
                                   "recalibrate for this camera size")
         res = extract_contour(image, self.calib, self.n_points, self.subpixel, roi_applied,
-                              masker=self._lut, timings=timings, roi=roi,
+                              masker=self._lut, timings=timings, roi=roi, shape_model=self.shape_model,
                               adjust=None if lighting is None else (lambda crop: lighting(crop, t, self._lips)))
         if lighting is None:
             return res
