@@ -18,7 +18,8 @@ from .sim_device import Faults, SimulatedDevice
 def main_replay(args: argparse.Namespace) -> int:
     config = PipelineConfig.load(args.config) if args.config else None
     faults = Faults(drop_every=args.drop_every, duplicate_every=args.duplicate_every,
-                    jitter_ms=args.jitter_ms, light_sweep=args.light_sweep)
+                    jitter_ms=args.jitter_ms, light_sweep=args.light_sweep, light_band=args.light_band,
+                    light_band_colour=args.light_band_colour)
     with atomic_dir(args.out, looks_like_ours=lambda d: (d / "frames.jsonl").is_file()) as out:
         return _replay(args, config, faults, out)
 

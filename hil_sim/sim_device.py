@@ -11,7 +11,9 @@ Timing: ``"recorded"`` paces frames at the recording's fps like a live camera;
 
 Fault injection (:class:`Faults`, each a named option): dropped frames,
 duplicated frames, timestamp jitter, a projector-light sweep (brightness and
-colour), a stall of T seconds, and a disconnect followed by a reconnect.
+colour), a coloured light band moving across the frame
+(:class:`lipcap.hil_sim.synth.LightBand`), a stall of T seconds, and a
+disconnect followed by a reconnect.
 
 A damaged frame is skipped and reported by name in :attr:`SimulatedDevice.errors`;
 the rest of the recording still plays. A recording made by DepthAI's
@@ -37,6 +39,7 @@ from lipcap.firmware_pipeline.graph import build_graph
 from lipcap.host.frame_source import iter_frames
 
 from .recording import open_recording
+from .synth import LightBand, apply_light_band
 
 
 CACHE_BYTES = 512 * 2**20  # decoded frames a looped replay keeps (512 MiB)
@@ -55,11 +58,22 @@ class Faults:
     light_sweep: float = 0.0  # projector light: gain 1 + a·sin, with a warm/cool colour swing
     light_period_s: float = 4.0  # period of the sweep in recording time
     light_cycles: float = 0.0  # sweep periods before the light is steady again (0: the whole run)
+    light_band: float = 0.0  # coloured light band moving across the frame: largest mix towards its colour
+    light_band_colour: str = "yellow"  # yellow, green or white (hil_sim.synth.BAND_COLOURS)
+    light_band_period_s: float = 4.0  # time the band takes to cross the frame
+    light_band_cycles: float = 0.0  # crossings before the band is gone (0: the whole run)
     stall_at: int = -1  # frame index before which the device stalls …
     stall_s: float = 0.0  # … for this long
     disconnect_at: int = -1  # frame index at which the device drops off …
     reconnect_after_s: float = 0.0  # … and comes back after this long
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.light_band:
+            try:
+                LightBand.seeded(self.light_band, self.light_band_colour, self.light_band_period_s, self.seed)
+            except ValueError as exc:
+                raise ConfigError(f"light band: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -74,12 +88,24 @@ class DeviceFrame:
     frame_type: str
 
 
-def _lighting(img: np.ndarray, k: int, fps: float, f: Faults) -> np.ndarray:
-    phase = 2 * math.pi * (k / fps) / max(f.light_period_s, 1e-6)
-    gain = 1.0 + f.light_sweep * math.sin(phase)
-    warm = 0.5 * f.light_sweep * math.sin(phase + 1.0)
+def sweep_light(img: np.ndarray, t: float, amplitude: float, period_s: float = 4.0) -> np.ndarray:
+    """``img`` (H, W, 3) uint8 BGR under the projector sweep at time ``t`` (s): gain
+    ``1 + a·sin(2πt/P)`` with a warm/cool swing of half that amplitude, the same over the frame."""
+    phase = 2 * math.pi * t / max(period_s, 1e-6)
+    gain = 1.0 + amplitude * math.sin(phase)
+    warm = 0.5 * amplitude * math.sin(phase + 1.0)
     bgr_gain = np.array([gain * (1 - warm), gain, gain * (1 + warm)], np.float32)
     return np.clip(img.astype(np.float32) * bgr_gain + 0.5, 0, 255).astype(np.uint8)
+
+
+def _lighting(img: np.ndarray, k: int, fps: float, f: Faults) -> np.ndarray:
+    t = k / fps
+    if f.light_sweep and (not f.light_cycles or k < f.light_cycles * f.light_period_s * fps):
+        img = sweep_light(img, t, f.light_sweep, f.light_period_s)
+    if f.light_band and (not f.light_band_cycles or t < f.light_band_cycles * f.light_band_period_s):
+        band = LightBand.seeded(f.light_band, f.light_band_colour, f.light_band_period_s, seed=f.seed)
+        img = apply_light_band(img if img.ndim == 3 else np.repeat(img[..., None], 3, -1), band, t)
+    return img
 
 
 class SimulatedDevice:
@@ -223,8 +249,7 @@ class SimulatedDevice:
                     sent += 1
                     if f.drop_every >= 2 and k % f.drop_every == f.drop_every - 1:
                         continue
-                    lit = f.light_sweep and (not f.light_cycles or k < f.light_cycles * f.light_period_s * self.fps)
-                    img = _lighting(frame.image, k, self.fps, f) if lit else frame.image
+                    img = _lighting(frame.image, k, self.fps, f) if (f.light_sweep or f.light_band) else frame.image
                     copies = 2 if f.duplicate_every >= 2 and k % f.duplicate_every == 0 else 1
                     for _ in range(copies):
                         ts = dai.Clock.now()

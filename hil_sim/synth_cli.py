@@ -14,7 +14,7 @@ from lipcap.errors import ConfigError
 from lipcap.outputs import atomic_dir, is_recording
 
 from .recording import write_metadata
-from .synth import generate_sequence, key_shape_poses, render, sequence_looks
+from .synth import LightBand, generate_sequence, key_shape_poses, render, sequence_looks
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -28,11 +28,13 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 def write_synthetic(out: Path, n_frames: int, seed: int, lips: str, size: tuple[int, int],
-                    fps: float, fmt: str, subject: int = 0, schedule=None, bad: str | None = None) -> None:
+                    fps: float, fmt: str, subject: int = 0, schedule=None, bad: str | None = None,
+                    band: LightBand | None = None) -> None:
     """Render a synthetic sequence into a recording folder (see hil_sim/RECORDING.md).
 
     With ``schedule`` the sequence is an enrolment session following it (``n_frames`` is then
-    the schedule's length at ``fps``; truth lines name each frame's step)."""
+    the schedule's length at ``fps``; truth lines name each frame's step). ``band``: a coloured
+    light band moving across the frames (truth and masks are those of the unlit frames)."""
     extra = {}
     if schedule is not None:
         from lipcap.calibration.schedule import schedule_json
@@ -44,10 +46,16 @@ def write_synthetic(out: Path, n_frames: int, seed: int, lips: str, size: tuple[
         extra["schedule"] = json.loads(schedule_json(schedule))
         if bad:
             extra["spoiled"] = bad
+        if band is not None:
+            raise ConfigError("--light-band lights a speaking sequence, not an enrolment session (--schedule)")
     else:
         if n_frames < 1:
             raise ConfigError(f"--frames must be >= 1, got {n_frames}")
-        frames = ((f, None) for f in generate_sequence(n_frames, seed=seed, lips=lips, size=size, subject=subject))
+        frames = ((f, None) for f in generate_sequence(n_frames, seed=seed, lips=lips, size=size, subject=subject,
+                                                        band=band, fps=fps))
+        if band is not None:
+            extra["light_band"] = {"strength": band.strength, "colour": band.colour, "period_s": band.period_s,
+                                   "tilt_deg": round(band.tilt_deg, 3), "phase": round(band.phase, 4)}
     (out / "frames").mkdir(parents=True, exist_ok=True)
     (out / "masks").mkdir(exist_ok=True)
     params = [cv2.IMWRITE_JPEG_QUALITY, 92] if fmt == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 9]
@@ -84,7 +92,9 @@ def main_synth(args: argparse.Namespace) -> int:
             schedule = load_schedule(None if args.schedule == "default" else args.schedule)
         elif args.bad:
             raise ConfigError("--bad spoils an enrolment session: give --schedule too")
+        band = (LightBand.seeded(args.light_band, args.light_band_colour, args.light_band_period, seed=args.seed)
+                if args.light_band else None)
         write_synthetic(out, args.frames, args.seed, args.lips, size, args.fps, args.format,
-                        subject=args.subject, schedule=schedule, bad=args.bad)
+                        subject=args.subject, schedule=schedule, bad=args.bad, band=band)
     print(f"wrote {args.out}", file=sys.stderr)
     return 0

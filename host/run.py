@@ -129,11 +129,14 @@ def main_run(args: argparse.Namespace) -> int:
               "thresholds stay fixed — recalibrate to follow lighting changes", file=sys.stderr)
     tracker = CoefficientTracker(model.n_components, parse_tracker_options(args.tracker, args.hold))
     faults = None
-    if any((args.drop_every, args.light_sweep, args.stall_at >= 0, args.disconnect_at >= 0)):
+    if any((args.drop_every, args.light_sweep, args.light_band, args.stall_at >= 0, args.disconnect_at >= 0)):
         from lipcap.hil_sim.sim_device import Faults
 
         faults = Faults(drop_every=args.drop_every, light_sweep=args.light_sweep,
-                        light_period_s=args.light_period, light_cycles=args.light_cycles, stall_at=args.stall_at,
+                        light_period_s=args.light_period, light_cycles=args.light_cycles,
+                        light_band=args.light_band, light_band_colour=args.light_band_colour,
+                        light_band_period_s=args.light_band_period, light_band_cycles=args.light_band_cycles,
+                        stall_at=args.stall_at,
                         stall_s=args.stall_s, disconnect_at=args.disconnect_at,
                         reconnect_after_s=args.reconnect_after)
     if args.follow_roi and parse_source(args.source)[0] != "sim":

@@ -21,6 +21,9 @@ TRACKER_HELP = ("temporal filter settings, e.g. min_cutoff_hz=1.5,beta=0.5 (keys
                 "see host/temporal.py)")
 
 
+# Colours of the light band fault (lipcap.hil_sim.synth.BAND_COLOURS; not imported here: --help stays instant).
+BAND_COLOURS = ("yellow", "green", "white")
+
 FOLLOW_HELP = ("move the ROI (same size) towards the lips while they touch its border, as when the rig "
                "slips (see host/roi_follow.py)")
 
@@ -189,6 +192,13 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
                    "--frames is then the schedule's length")
     p.add_argument("--bad", choices=["never-opened", "lost-during-e"],
                    help="with --schedule: spoil the session this way (for enrolment error tests)")
+    p.add_argument("--light-band", type=argtypes.strength, default=0.0, metavar="A",
+                   help="a coloured light band (a fifth of the frame wide, soft edges) sweeping sideways, "
+                   "mixing pixels up to A (e.g. 0.45) towards its colour; truth and masks stay those of "
+                   "the unlit frames")
+    p.add_argument("--light-band-colour", choices=BAND_COLOURS, default="yellow", help="band colour (default yellow)")
+    p.add_argument("--light-band-period", type=argtypes.seconds, default=4.0,
+                   help="seconds the band takes to cross the frame (default 4)")
     p.set_defaults(func=_run("lipcap.hil_sim.synth_cli", "main_synth"))
 
 
@@ -451,6 +461,9 @@ def _add_device(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--duplicate-every", type=argtypes.every, default=0, help="fault: send every k-th frame twice")
     r.add_argument("--jitter-ms", type=argtypes.non_negative, default=0.0, help="fault: timestamp jitter, ± ms")
     r.add_argument("--light-sweep", type=argtypes.strength, default=0.0, help="fault: projector light sweep amplitude")
+    r.add_argument("--light-band", type=argtypes.strength, default=0.0, metavar="A",
+                   help="fault: coloured light band moving across the frame, mixing up to A towards its colour")
+    r.add_argument("--light-band-colour", choices=BAND_COLOURS, default="yellow", help="fault: band colour")
     r.set_defaults(func=_run("lipcap.hil_sim.replay_cli", "main_replay"))
     c = sub.add_parser(
         "record", help="write a recording from the simulated device or an OAK",
@@ -508,6 +521,14 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--light-period", type=argtypes.seconds, default=4.0, help="sweep period, seconds (default 4)")
     f.add_argument("--light-cycles", type=argtypes.non_negative, default=0.0,
                    help="sweep periods, then steady light (default 0: the whole run)")
+    f.add_argument("--light-band", type=argtypes.strength, default=0.0, metavar="A",
+                   help="coloured light band (a fifth of the frame wide) sweeping sideways across the frame, "
+                   "mixing each pixel up to A (e.g. 0.45) towards its colour")
+    f.add_argument("--light-band-colour", choices=BAND_COLOURS, default="yellow", help="band colour (default yellow)")
+    f.add_argument("--light-band-period", type=argtypes.seconds, default=4.0,
+                   help="seconds the band takes to cross the frame (default 4)")
+    f.add_argument("--light-band-cycles", type=argtypes.non_negative, default=0.0,
+                   help="crossings, then the band is gone (default 0: the whole run)")
     f.add_argument("--stall-at", type=argtypes.frame_index, default=-1, help="stall before this frame …")
     f.add_argument("--stall-s", type=argtypes.delay, default=0.0, help="… for this many seconds")
     f.add_argument("--disconnect-at", type=argtypes.frame_index, default=-1, help="device drops off at this frame …")
