@@ -242,7 +242,7 @@ CELL_SAMPLES = 4
 CELL_MIN_SHARE = 0.3
 #: The local field is used only where it departs from the calibration skin by more than this
 #: (levels, after the global gains), the skin's own variation included.
-LOCAL_DEADBAND = 6.0
+LOCAL_DEADBAND = 14.0
 #: Pixels around the previous frame's mouth left out of the skin samples.
 MOUTH_GUARD_PX = 6
 LOCAL_MODELS = ("mix", "gain", "offset")
@@ -262,9 +262,9 @@ def cell_centres(shape: tuple[int, int], cell: int = CELL_PX) -> tuple[np.ndarra
     return xs, ys
 
 
-def cell_medians(sub: np.ndarray, skin: np.ndarray, cells: tuple[int, int],
-                 samples: int = CELL_SAMPLES) -> np.ndarray:
-    """Median colour of the skin samples in each grid cell.
+def cell_means(sub: np.ndarray, skin: np.ndarray, cells: tuple[int, int],
+               samples: int = CELL_SAMPLES) -> np.ndarray:
+    """Mean colour of the skin samples in each grid cell.
 
     Parameters
     ----------
@@ -280,24 +280,22 @@ def cell_medians(sub: np.ndarray, skin: np.ndarray, cells: tuple[int, int],
     Returns
     -------
     ndarray, shape (cy, cx, 3), float32
-        Per-cell median B, G, R of the skin samples; NaN where fewer than
+        Per-cell mean B, G, R of the skin samples; NaN where fewer than
         ``CELL_MIN_SHARE`` of the cell's samples are skin.
     """
     sh, sw = sub.shape[:2]
     cy, cx = cells
-    vals = np.full((cy * samples, cx * samples, 3), 65535, np.uint16)
-    vals[:sh, :sw] = sub
-    ok = np.zeros((cy * samples, cx * samples), bool)
+    ok = np.zeros((cy * samples, cx * samples), np.float32)
     ok[:sh, :sw] = skin
-    vals[~ok] = 65535  # not skin: sorted to the end
-    # (cy, samples, cx, samples, 3) → (cy, cx, samples², 3), sorted per channel.
-    v = np.sort(vals.reshape(cy, samples, cx, samples, 3).transpose(0, 2, 1, 3, 4)
-                .reshape(cy, cx, samples * samples, 3), axis=2)
-    n = ok.reshape(cy, samples, cx, samples).sum(axis=(1, 3))
-    mid = ((np.maximum(n, 1) - 1) // 2)[..., None, None]
-    med = np.take_along_axis(v, np.broadcast_to(mid, (cy, cx, 1, 3)), axis=2)[:, :, 0].astype(np.float32)
-    med[n < max(2, int(CELL_MIN_SHARE * samples * samples))] = np.nan
-    return med
+    vals = np.zeros((cy * samples, cx * samples, 3), np.float32)
+    vals[:sh, :sw] = sub
+    vals *= ok[..., None]
+    # Box sums over each cell (INTER_AREA averages whole cells exactly at an integer ratio).
+    total = cv2.resize(vals, (cx, cy), interpolation=cv2.INTER_AREA)
+    share = cv2.resize(ok, (cx, cy), interpolation=cv2.INTER_AREA)
+    out = total / np.maximum(share, 1e-6)[..., None]
+    out[share < CELL_MIN_SHARE] = np.nan
+    return out
 
 
 def fill_cells(values: np.ndarray) -> np.ndarray:
@@ -327,7 +325,8 @@ def fill_cells(values: np.ndarray) -> np.ndarray:
     return out
 
 
-def mix_correction(d: np.ndarray, skin: np.ndarray, model: str = "mix") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def mix_correction(d: np.ndarray, skin: np.ndarray, model: str = "mix",
+                   noise: float = 6.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-cell gain ``G`` and offset ``B`` with ``in = G·out + B``, from the skin's change ``d``.
 
     Parameters
@@ -340,23 +339,29 @@ def mix_correction(d: np.ndarray, skin: np.ndarray, model: str = "mix") -> tuple
         ``mix``: light mixed towards a colour by the smallest weight that makes the colour
         displayable (see the section comment); ``gain``: a per-channel gain; ``offset``: an
         added colour.
+    noise : float
+        Levels of ``d`` taken as the skin's own variation when the mix weight is estimated.
 
     Returns
     -------
-    G : ndarray, shape (cy, cx, 3)
+    G : ndarray, shape (cy, cx, 3), or None for ``offset`` (a gain of 1)
     B : ndarray, shape (cy, cx, 3)
     w : ndarray, shape (cy, cx)
         Mix weight (``mix``); for the others, the equivalent ``1 - 1/max gain``.
     """
     if model == "offset":
-        return np.ones_like(d), -d, np.zeros(d.shape[:2], d.dtype)
+        return None, -d, np.zeros(d.shape[:2], d.dtype)
     if model == "gain":
         g = skin / np.maximum(skin + d, 1.0)
         return g, np.zeros_like(d), 1.0 - 1.0 / np.maximum(g.max(axis=-1), 1.0)
     if model != "mix":
         raise ValueError(f"model must be one of {LOCAL_MODELS}, got {model!r}")
-    up = d / np.maximum(255.0 - skin, 1.0)  # towards a brighter colour: C reaches 255 in some channel
-    down = -d / np.maximum(skin, 1.0)  # towards a darker one: C reaches 0
+    # The weight comes from the change less the skin's own variation (texture, noise): a few
+    # levels in a channel with little headroom (skin R ~180) would otherwise read as a strong mix
+    # and stretch the lip contrast by it. Small changes are thus corrected as offsets.
+    shrunk = np.sign(d) * np.maximum(np.abs(d) - noise, 0.0)
+    up = shrunk / np.maximum(255.0 - skin, 1.0)  # towards a brighter colour: C reaches 255 in some channel
+    down = -shrunk / np.maximum(skin, 1.0)  # towards a darker one: C reaches 0
     w = np.clip(np.maximum(up, down).max(axis=-1), 0.0, 0.95)
     g = 1.0 / (1.0 - w)
     return np.repeat(g[..., None], 3, axis=-1), -(w[..., None] * skin + d) * g[..., None], w
@@ -451,23 +456,22 @@ class LocalLightingAdapter:
         s = CELL_PX // CELL_SAMPLES
         self._sub = crop[s // 2 :: s, s // 2 :: s]
         self._skin_ok = self.skin_samples(lips)
-        med = cell_medians(self._sub, self._skin_ok, self._cells)
+        med = cell_means(self._sub, self._skin_ok, self._cells)
         if np.isfinite(med[..., 0]).mean() < 0.2:  # hardly any skin in view to measure the light on
             return None
         return fill_cells(med) - self._skin
 
     def residual(self, d: np.ndarray) -> float:
-        """90th percentile of the last measured skin samples' distance (mean over B, G, R, levels)
-        from the field ``skin + d`` interpolated between cell centres."""
+        """Mean distance (levels, mean over B, G, R) of the last measured skin samples from the
+        field ``skin + d`` interpolated between cell centres."""
         cy, cx = self._cells
         sub = self._sub
         at = cv2.resize(np.ascontiguousarray(self._skin + d, np.float32), (cx * CELL_SAMPLES, cy * CELL_SAMPLES),
                         interpolation=cv2.INTER_LINEAR)[: sub.shape[0], : sub.shape[1]]
-        r = cv2.absdiff(sub.astype(np.float32), at).sum(axis=-1)[self._skin_ok] / 3.0
-        if r.size == 0:
+        ok = self._skin_ok.view(np.uint8)
+        if not ok.any():
             return float("inf")
-        k = int(0.9 * (r.size - 1))
-        return float(np.partition(r, k)[k])
+        return float(sum(cv2.mean(cv2.absdiff(sub.astype(np.float32), at), mask=ok)[:3]) / 3.0)
 
     def __call__(self, crop: np.ndarray, t: Optional[float] = None, lips: Optional[np.ndarray] = None) -> np.ndarray:
         """The crop with the light's variation across it undone (``crop`` itself when the light is
@@ -488,8 +492,9 @@ class LocalLightingAdapter:
         if self._d is not None and t is not None and self._t is not None and t > self._t and self.tau > 0:
             d = self._d + (1.0 - math.exp(-(t - self._t) / self.tau)) * (d - self._d)
         self._d, self._t = d, t
-        flat = d.reshape(-1, 3)
-        # Variation across the ROI, per channel; a uniform change is left to the global gains.
+        # Variation across the ROI, per channel, of the change smoothed over 3x3 cells (skin
+        # texture averages out, a band does not); a uniform change is left to the global gains.
+        flat = cv2.blur(d, (3, 3), borderType=cv2.BORDER_REPLICATE).reshape(-1, 3)
         spread = float((flat.max(axis=0) - flat.min(axis=0)).max())
         if spread < self.deadband:
             self.fit = LocalFit(peak=spread)
@@ -514,13 +519,14 @@ def reference_skin(reference: LightingReference, shape: tuple[int, int]) -> np.n
     return np.broadcast_to(np.asarray(reference.skin_bgr, np.float32), (len(ys), len(xs), 3)).copy()
 
 
-def apply_field(crop: np.ndarray, G: np.ndarray, B: np.ndarray, cell: int = CELL_PX) -> np.ndarray:
+def apply_field(crop: np.ndarray, G: np.ndarray | None, B: np.ndarray, cell: int = CELL_PX) -> np.ndarray:
     """``crop · G + B`` with the per-cell fields interpolated bilinearly between cell centres.
 
     Parameters
     ----------
     crop : ndarray, shape (h, w, 3), uint8 BGR
-    G, B : ndarray, shape (ceil(h/cell), ceil(w/cell), 3)
+    G : ndarray, shape (ceil(h/cell), ceil(w/cell), 3), or None (1: an offset alone)
+    B : ndarray, shape (ceil(h/cell), ceil(w/cell), 3)
         Gain and offset at each cell's centre.
 
     Returns
@@ -528,55 +534,11 @@ def apply_field(crop: np.ndarray, G: np.ndarray, B: np.ndarray, cell: int = CELL
     ndarray, shape (h, w, 3), uint8 (rounded, clipped)
     """
     h, w = crop.shape[:2]
-    cy, cx = G.shape[:2]
+    cy, cx = B.shape[:2]
     size = (cx * cell, cy * cell)  # cv2.resize puts source sample j at the centre of output cell j
-    g = cv2.resize(np.ascontiguousarray(G, np.float32), size, interpolation=cv2.INTER_LINEAR)[:h, :w]
     b = cv2.resize(np.ascontiguousarray(B, np.float32), size, interpolation=cv2.INTER_LINEAR)[:h, :w]
+    if G is None:
+        return cv2.add(crop, b, dtype=cv2.CV_8U)  # saturating, rounded
+    g = cv2.resize(np.ascontiguousarray(G, np.float32), size, interpolation=cv2.INTER_LINEAR)[:h, :w]
     out = cv2.multiply(crop, g, dtype=cv2.CV_32F)
-    cv2.add(out, b, dst=out)
-    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
-
-
-class LightingCorrection:
-    """The lighting step of the extraction: the local correction where the light varies across
-    the ROI, then the global gains (on a uniform light they alone act, as before the local step).
-
-    Parameters
-    ----------
-    reference : LightingReference
-    time_constant_s : float
-        Smoothing of the global gains (see :class:`LightingAdapter`).
-    local : bool
-        Correct light that varies across the ROI (:class:`LocalLightingAdapter`).
-    model, local_time_constant_s
-        See :class:`LocalLightingAdapter`.
-    """
-
-    def __init__(self, reference: LightingReference, time_constant_s: float = 0.1, local: bool = True,
-                 model: str = "mix", local_time_constant_s: float = 0.0) -> None:
-        self.reference = reference
-        self.global_gains = LightingAdapter(reference, time_constant_s)
-        self.local = LocalLightingAdapter(reference, model, local_time_constant_s) if local else None
-
-    @property
-    def gains(self) -> np.ndarray:
-        return self.global_gains.gains
-
-    @property
-    def limited(self) -> bool:
-        return self.global_gains.limited
-
-    @property
-    def fit(self) -> LocalFit:
-        return self.local.fit if self.local is not None else LocalFit()
-
-    def reset(self) -> None:
-        self.global_gains.reset()
-        if self.local is not None:
-            self.local.reset()
-
-    def __call__(self, crop: np.ndarray, t: Optional[float] = None, lips: Optional[np.ndarray] = None) -> np.ndarray:
-        """The crop under the calibration light; see :meth:`LocalLightingAdapter.__call__`."""
-        if self.local is not None:
-            crop = self.local(crop, t, lips)  # crop itself unless the light varies across the ROI
-        return self.global_gains(crop, t)
+    return cv2.add(out, b, dtype=cv2.CV_8U)
