@@ -291,6 +291,22 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     en.add_argument("--subjects", type=argtypes.seed, nargs="+", default=[1, 2], help="synthetic speakers")
     en.add_argument("--frames", type=argtypes.count, default=200, help="test frames per speaker")
     en.set_defaults(func=_run("lipcap.calibration.bench_enroll", "main_bench_enroll"))
+    li = bsub.add_parser(
+        "lighting", help="contour error under a global sweep and a moving coloured band, per lighting correction",
+        description="Calibrate in plain light on synthetic frames, then extract a sequence with true outlines "
+        "under no fault, the global projector sweep and a coloured band moving across the mouth (yellow, green, "
+        "white), with no adaptation, global gains and the local correction (each model); print lips found, "
+        "frames flagged uncorrectable, median/p95/max contour error and the lighting step's ms per frame.")
+    li.add_argument("--frames", type=argtypes.count, default=120, help="test frames per condition (default 120)")
+    li.add_argument("--strength", type=argtypes.strength, default=0.45,
+                    help="sweep amplitude and band mix (default 0.45)")
+    li.add_argument("--conditions", nargs="+", default=["none", "sweep", "band yellow", "band green", "band white"],
+                    choices=["none", "sweep", "band yellow", "band green", "band white"])
+    li.add_argument("--methods", nargs="+",
+                    choices=["fixed", "global", "local offset", "local gain", "local mix"],
+                    help="corrections compared (default all)")
+    li.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
+    li.set_defaults(func=_run("lipcap.host.bench_lighting", "main_bench_lighting"))
     mo = bsub.add_parser(
         "motion", help="motion-to-photon: a step of the mouth → the drawn puppet mouth at 50 %% and 90 %%",
         description="A recording of steps between the speaker's closed and wide-open key shapes goes through "
