@@ -411,7 +411,7 @@ class LocalLightingAdapter:
         Levels of skin change below which the crop is left to the global gains.
     """
 
-    def __init__(self, reference: LightingReference, model: str = "mix", time_constant_s: float = 0.0,
+    def __init__(self, reference: LightingReference, model: str = "offset", time_constant_s: float = 0.0,
                  deadband: float = LOCAL_DEADBAND) -> None:
         if model not in LOCAL_MODELS:
             raise ValueError(f"model must be one of {LOCAL_MODELS}, got {model!r}")
@@ -542,3 +542,48 @@ def apply_field(crop: np.ndarray, G: np.ndarray | None, B: np.ndarray, cell: int
     g = cv2.resize(np.ascontiguousarray(G, np.float32), size, interpolation=cv2.INTER_LINEAR)[:h, :w]
     out = cv2.multiply(crop, g, dtype=cv2.CV_32F)
     return cv2.add(out, b, dtype=cv2.CV_8U)
+
+
+class LightingCorrection:
+    """The lighting step of the extraction: the local correction where the light varies across
+    the ROI, then the global gains (on a uniform light they alone act, as before the local step).
+
+    Parameters
+    ----------
+    reference : LightingReference
+    time_constant_s : float
+        Smoothing of the global gains (see :class:`LightingAdapter`).
+    local : bool
+        Correct light that varies across the ROI (:class:`LocalLightingAdapter`).
+    model, local_time_constant_s
+        See :class:`LocalLightingAdapter`.
+    """
+
+    def __init__(self, reference: LightingReference, time_constant_s: float = 0.1, local: bool = True,
+                 model: str = "offset", local_time_constant_s: float = 0.0) -> None:
+        self.reference = reference
+        self.global_gains = LightingAdapter(reference, time_constant_s)
+        self.local = LocalLightingAdapter(reference, model, local_time_constant_s) if local else None
+
+    @property
+    def gains(self) -> np.ndarray:
+        return self.global_gains.gains
+
+    @property
+    def limited(self) -> bool:
+        return self.global_gains.limited
+
+    @property
+    def fit(self) -> LocalFit:
+        return self.local.fit if self.local is not None else LocalFit()
+
+    def reset(self) -> None:
+        self.global_gains.reset()
+        if self.local is not None:
+            self.local.reset()
+
+    def __call__(self, crop: np.ndarray, t: Optional[float] = None, lips: Optional[np.ndarray] = None) -> np.ndarray:
+        """The crop under the calibration light; see :meth:`LocalLightingAdapter.__call__`."""
+        if self.local is not None:
+            crop = self.local(crop, t, lips)  # crop itself unless the light varies across the ROI
+        return self.global_gains(crop, t)
