@@ -51,6 +51,9 @@ def _add_extract(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=argtypes.rate,
                    help="frame rate of a folder of images (default: the recording's or video's own, else 30)")
     p.add_argument("--fixed-thresholds", action="store_true", help="do not adapt the thresholds to lighting")
+    p.add_argument("--unconstrained", action="store_true",
+                   help="with --model: keep the column scan's contour as is (no shape-model repair of "
+                   "edge columns the model cannot explain, see lipcap/host/shape_fit.py)")
     p.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP)
     p.add_argument("--tracker", metavar="KEY=VALUE,…", help=TRACKER_HELP)
     p.set_defaults(func=_run("lipcap.host.extract_cli", "main_extract"))
@@ -527,6 +530,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--report-every", type=argtypes.seconds, default=2.0, help="seconds between statistics lines")
     p.add_argument("--fixed-thresholds", action="store_true",
                    help="do not adapt the colour thresholds to lighting changes (see lipcap/host/lighting.py)")
+    p.add_argument("--unconstrained", action="store_true",
+                   help="keep the column scan's contour as is (no shape-model repair of edge columns "
+                   "the lip model cannot explain, see lipcap/host/shape_fit.py)")
     p.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP + " (sim: sources)")
     _add_preview_options(p, "the camera image with its contour, the state, the light correction and the "
                          "coefficient bars")
