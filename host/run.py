@@ -231,8 +231,9 @@ def main_run(args: argparse.Namespace) -> int:
                 e2e.add((time.monotonic() - frame.timestamp_s) * 1e3)
             # The crop and colour conversion ran in the device graph (ImageManip): "get" waits for it.
             stages.add("get", t1 - t0)
-            for name in ("lighting", "threshold", "regions", "contour"):
-                stages.add(name, parts[name])
+            for name in ("lighting", "threshold", "regions", "contour", "shape_fit"):
+                if name in parts:  # shape_fit: only frames with lips, and a model
+                    stages.add(name, parts[name])
             for name, a, b in (("pca", t2, t3), ("filter", t3, t4), ("mapping", t4, t5), ("send", t5, t6)):
                 stages.add(name, b - a)
             n += 1
