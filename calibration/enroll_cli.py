@@ -41,13 +41,13 @@ class ProvisionalContour:
 
     Called in the preview's thread with each view it shows (never in the recording loop). It
     keeps frames of the schedule's first step (at rest); when that step ends, a background thread
-    finds their lip masks automatically and calibrates thresholds from them (a few seconds);
+    finds their lip masks automatically and fits the HSI box to them (1–2 s here);
     from then on each view gets the contour extracted with that provisional calibration. If the
     rest frames show no lips, the preview says so once on stderr and shows no contour; the
     enrolment itself does not depend on it.
     """
 
-    KEEP = 12  # frames kept from the first step; 4 of them, evenly spaced, are calibrated on
+    KEEP = 12  # frames kept from the first step; 3 of them, evenly spaced, are calibrated on
 
     def __init__(self, first_step: str) -> None:
         self.first_step = first_step
@@ -59,12 +59,20 @@ class ProvisionalContour:
     def _calibrate(self, images) -> None:
         from lipcap.host.extract import Extractor
 
-        from .auto_masks import auto_labelled
-        from .thresholds import calibrate_thresholds
+        from .auto_masks import MIN_CONFIDENCE, AutoMaskConfig, auto_lip_masks
+        from .thresholds import LabelledFrame, calibrate_thresholds
 
         try:
-            kept, _ = auto_labelled([f"rest{k}" for k in range(len(images))], images)
-            self.extractor = Extractor(calibrate_thresholds(kept, source="enrolment preview").calibration)
+            # Quick settings (no GrabCut, the HSI box): under 2 s here, good enough to watch; the
+            # enrolment fits its own masks and classifier on the whole session afterwards.
+            found = auto_lip_masks(images, AutoMaskConfig(grabcut_iters=0))
+            kept = [LabelledFrame(f"rest{k}", img, m) for k, (img, m, c)
+                    in enumerate(zip(images, found.masks, found.confidence)) if c >= MIN_CONFIDENCE]
+            if not kept:
+                raise DatasetError(f"the rest step's lips were not found with confidence ≥ {MIN_CONFIDENCE}")
+            ext = Extractor(calibrate_thresholds(kept, source="enrolment preview", classifier="hsi-box").calibration)
+            ext(images[-1])  # builds the lookup table here, not in the preview's thread
+            self.extractor = ext
         except LipcapError as exc:
             self.note = str(exc)
             print(f"lipcap enroll: preview: no provisional contour ({exc})", file=sys.stderr)
@@ -76,7 +84,7 @@ class ProvisionalContour:
                     if len(self.images) < self.KEEP:
                         self.images.append(view.image)
                 elif self.images:
-                    chosen = [self.images[k] for k in evenly_spaced(len(self.images), 4)]
+                    chosen = [self.images[k] for k in evenly_spaced(len(self.images), 3)]
                     self._thread = threading.Thread(target=self._calibrate, args=(chosen,), daemon=True,
                                                     name="lipcap-preview-calibration")
                     self._thread.start()

@@ -297,7 +297,8 @@ def main_run(args: argparse.Namespace) -> int:
     if preview is not None:
         preview.stop(ok=True)
         print(f"lipcap run: preview: {preview.shown} frames shown ({preview.composed} composed, the rest "
-              "dropped or repeated at the preview's pace)" + (f" in {args.preview_out}" if args.preview_out else ""),
+              "dropped or repeated at the preview's pace)" + (f" in {args.preview_out}" if args.preview_out else "")
+              + (f"; {preview.skipped} video frames skipped (the preview fell behind)" if preview.skipped else ""),
               file=sys.stderr)
     for e in getattr(source, "errors", []):
         print(f"lipcap run: damaged input skipped: {e}", file=sys.stderr)

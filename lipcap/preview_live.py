@@ -88,7 +88,7 @@ class LivePreview:
         self._error: BaseException | None = None
         self._thread: threading.Thread | None = None
         self._commit = False
-        self.composed = self.shown = 0
+        self.composed = self.shown = self.skipped = 0
         self.closed_by_user = False
 
     # -- the camera loop's side -------------------------------------------------------------
@@ -181,8 +181,10 @@ class LivePreview:
             self.output.show(image, view)
             self.shown += 1
             next_t += period
-            if time.monotonic() > next_t + period:  # fell behind (a slow encoder): skip, keep the clock
-                next_t = time.monotonic() + period
+            late = time.monotonic() - next_t
+            if late > period:  # fell behind (a slow encoder, a busy machine): skip ticks, stay live
+                self.skipped += int(late / period)
+                next_t += int(late / period) * period
 
     def _run_on_new(self, min_period: float) -> None:
         shown_version, last = 0, 0.0
@@ -220,6 +222,8 @@ def open_preview(args, fps: float, prepare=None) -> LivePreview | None:
     window, video = getattr(args, "preview", False), getattr(args, "preview_out", None)
     if window and video:
         raise ConfigError("--preview and --preview-out: choose one (a window, or a video without a screen)")
+    if getattr(args, "preview_screenshot", None) and not window:
+        raise ConfigError("--preview-screenshot saves a frame of the --preview window; give --preview too")
     if video:
         output = PreviewVideo(video, min(fps, 30.0))
     elif window:
@@ -227,7 +231,5 @@ def open_preview(args, fps: float, prepare=None) -> LivePreview | None:
 
         output = PreviewWindow(PREVIEW_SIZE, screenshot=getattr(args, "preview_screenshot", None))
     else:
-        if getattr(args, "preview_screenshot", None):
-            raise ConfigError("--preview-screenshot needs --preview")
         return None
     return LivePreview(output, prepare=prepare).start()

@@ -43,7 +43,7 @@ def models(tmp_path_factory):
     d = tmp_path_factory.mktemp("models")
     frames = sorted((REC / "frames").glob("*.jpg"))
     calib = calibrate_thresholds([LabelledFrame(f.stem, read_image(f), read_mask(REC / "masks" / f"{f.stem}.png"))
-                                  for f in frames[::20]]).calibration
+                                  for f in frames[::20]], classifier="hsi-box").calibration  # fast to fit
     calib.save(d / "calib.json")
     ext = Extractor(calib)
     contours = [r.contour for r in (ext(read_image(f)) for f in frames[::3]) if r.found]
@@ -167,6 +167,18 @@ def test_preview_without_a_screen_says_to_use_preview_out(models, monkeypatch, c
     err = capsys.readouterr().err
     assert "--preview needs a screen" in err and "--preview-out FILE.mp4" in err
     assert "lipcap run: sim:" not in err and len(err.strip().splitlines()) == 1  # refused before the run starts
+
+
+@pytest.mark.parametrize("extra,message", [
+    (["--preview", "--preview-out", "{tmp}/p.mp4"], "choose one"),
+    (["--preview-out", "{tmp}/p.avi"], "as an .mp4 video"),
+    (["--preview-out", "{tmp}/p.mp4", "--preview-screenshot", "{tmp}/s.png"], "give --preview too"),
+])
+def test_preview_options_that_cannot_work_are_refused(models, tmp_path, capsys, extra, message):
+    assert main([str(a) for a in _run_args(models, "--seconds", "5")] +
+                [e.format(tmp=tmp_path) for e in extra]) == 2
+    assert message in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
 
 
 def _frames(path):
