@@ -22,9 +22,9 @@ pixel read as uint32).
 """
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
+from typing import Optional
 
 import cv2
 import numpy as np
@@ -72,6 +72,14 @@ class GaussianMixture:
             if np.linalg.eigvalsh(m).min() <= 0:
                 raise ValueError("each covariance must be positive definite")
 
+    def mahalanobis2(self, x: np.ndarray) -> np.ndarray:
+        """Squared Mahalanobis distance of colours ``x`` (M, 3) to the nearest component; (M,)."""
+        out = np.full(len(x), np.inf)
+        for mu, cov in zip(self.means, self.covariances):
+            z = np.linalg.inv(np.linalg.cholesky(np.asarray(cov))) @ (x - np.asarray(mu)).T
+            np.minimum(out, (z * z).sum(axis=0), out=out)
+        return out
+
     def log_density(self, x: np.ndarray) -> np.ndarray:
         """Log probability density of colours ``x`` (M, 3) in L*a*b*; returns (M,)."""
         parts = []
@@ -101,6 +109,11 @@ class ColourClassifier:
         posterior map: real lips, whose luma edge has shadows of its own) or
         ``"luma"`` (sharp edges whose chroma is blurred by 4:2:0 subsampling);
         calibration picks the one that reproduces its masks' outlines better.
+    gate : float or None
+        A colour is lip only within this squared Mahalanobis distance of a lip
+        component (e.g. 12.84: the 99.5 % ellipsoid of a 3-D Gaussian); None:
+        no gate. Off by default: the lip model of a dozen frames is tighter than
+        the next frames' lips.
     """
 
     lip: GaussianMixture
@@ -109,6 +122,7 @@ class ColourClassifier:
     threshold: float = 0.5
     smooth_sigma: float = 0.0
     edge_plane: str = "probability"
+    gate: Optional[float] = None
     kind: str = "lab-gmm"
 
     def __post_init__(self) -> None:
@@ -118,22 +132,32 @@ class ColourClassifier:
             raise ValueError(f"prior must be in (0, 1), got {self.prior}")
         if not 0.0 < self.threshold < 1.0:
             raise ValueError(f"threshold must be in (0, 1), got {self.threshold}")
+        if self.gate is not None and not self.gate > 0:
+            raise ValueError(f"gate must be > 0, got {self.gate}")
         if self.edge_plane not in EDGE_PLANES:
             raise ValueError(f"edge_plane must be one of {', '.join(EDGE_PLANES)}, got {self.edge_plane!r}")
         if not (0.0 <= self.smooth_sigma <= 5.0):
             raise ValueError(f"smooth_sigma must be within [0, 5] pixels, got {self.smooth_sigma}")
 
     def posterior(self, lab: np.ndarray) -> np.ndarray:
-        """``P(lip | colour)`` of L*a*b* colours ``(M, 3)``; returns (M,) in [0, 1]."""
+        """``P(lip | colour)`` of L*a*b* colours ``(M, 3)``; returns (M,) in [0, 1].
+
+        Zero outside every lip component's ``gate`` ellipsoid when there is a gate.
+        """
         llr = self.lip.log_density(lab) - self.other.log_density(lab)
         llr += math.log(self.prior / (1.0 - self.prior))
-        return 1.0 / (1.0 + np.exp(-np.clip(llr, -50.0, 50.0)))
+        p = 1.0 / (1.0 + np.exp(-np.clip(llr, -50.0, 50.0)))
+        if self.gate is not None:
+            p[self.lip.mahalanobis2(lab) > self.gate] = 0.0
+        return p
 
     def identity(self) -> str:
-        """Stable digest of the models (the table cache's key)."""
+        """Stable digest of what the posterior depends on (the table cache's key: the threshold,
+        smoothing and edge plane do not change the table)."""
         from lipcap.typedconfig import to_dict  # the ground module; imported here to keep this one light
 
-        return digest("lipcap.colour-classifier/1", to_dict(self))
+        d = to_dict(self)
+        return digest("lipcap.colour-classifier/1", {k: d[k] for k in ("lip", "other", "prior", "gate", "kind")})
 
 
 def bgr_to_lab(bgr: np.ndarray) -> np.ndarray:
@@ -145,7 +169,7 @@ def bgr_to_lab(bgr: np.ndarray) -> np.ndarray:
 
 def _log_gauss(x: np.ndarray, mu: np.ndarray, cov: np.ndarray) -> np.ndarray:
     chol = np.linalg.cholesky(cov)
-    z = np.linalg.solve(chol, (x - mu).T)  # (3, M)
+    z = np.linalg.inv(chol) @ (x - mu).T  # (3, M): whitened colours
     log_det = 2.0 * np.log(np.diag(chol)).sum()
     return -0.5 * ((z * z).sum(axis=0) + log_det + 3 * _LOG_2PI)
 
@@ -221,8 +245,19 @@ def _exact(clf: ColourClassifier, bgr: np.ndarray) -> np.ndarray:
     return np.round(clf.posterior(bgr_to_lab(bgr).astype(np.float64)) * 255.0).astype(np.uint8)
 
 
-@functools.lru_cache(maxsize=4)
-def _table(key: str, clf: ColourClassifier) -> np.ndarray:
+_TABLES: dict[str, np.ndarray] = {}  # identity → table, the newest few (16 MiB each)
+
+
+def _table(clf: ColourClassifier) -> np.ndarray:
+    key = clf.identity()
+    if key not in _TABLES:
+        while len(_TABLES) >= 4:
+            _TABLES.pop(next(iter(_TABLES)))
+        _TABLES[key] = _build_table(clf)
+    return _TABLES[key]
+
+
+def _build_table(clf: ColourClassifier) -> np.ndarray:
     """The 2^24 table of ``round(255 P(lip))``, index ``B | G << 8 | R << 16``.
 
     The posterior is evaluated on a 65³ grid of colours and interpolated
@@ -230,7 +265,6 @@ def _table(key: str, clf: ColourClassifier) -> np.ndarray:
     decision boundary of tight colour models) are then evaluated colour by
     colour. About a second instead of the ~10 s of 2^24 evaluations.
     """
-    del key  # the cache key; the classifier itself is hashable but slow to hash
     levels = np.round(np.linspace(0.0, 255.0, _GRID)).astype(np.int64)
     r, g, b = np.meshgrid(levels, levels, levels, indexing="ij")
     bgr = np.stack([b, g, r], axis=-1).reshape(-1, 3).astype(np.uint8)
@@ -275,7 +309,7 @@ class ProbabilityLUT:
         if not np.little_endian:  # the pixel-as-uint32 lookup relies on it
             raise RuntimeError("ProbabilityLUT needs a little-endian machine")
         self.classifier = clf
-        self._table = _table(clf.identity(), clf)
+        self._table = _table(clf)
         self.cut = int(math.ceil(clf.threshold * 255.0 - 1e-9))  # lip where probability ×255 >= cut
 
     def probability(self, image: np.ndarray) -> np.ndarray:
@@ -293,7 +327,7 @@ class ProbabilityLUT:
         return self.probability(image) >= self.cut
 
 
-def fit_classifier(images, masks, k_lip: int = 2, k_other: int = 4, max_samples: int = 20000,
+def fit_classifier(images, masks, k_lip: int = 1, k_other: int = 4, max_samples: int = 20000,
                    seed: int = 0, smooth_sigma: float = 1.0) -> ColourClassifier:
     """Learn a :class:`ColourClassifier` from ROI crops and their lip masks.
 
