@@ -26,6 +26,7 @@ from .calib import Roi
 from .contour import outer_contour
 from .extract import Extractor, crop_roi
 from .hsi import bgr_to_hsi
+from .metrics import contour_error
 from .threshold import threshold_hsi
 
 
@@ -188,3 +189,63 @@ def main_bench_link(args: argparse.Namespace) -> int:
     for baud in (115200, 921600):
         print(f"  {baud:>7} baud (8N1, {baud // 10} bytes/s): at most {baud / 10 / size:,.0f} messages/s")
     return 0 if n == len(msgs) else 1
+
+
+def spiked(image: np.ndarray, outline: np.ndarray, lip_mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A copy of a synthetic frame with a lip-coloured blob (radius 3-5 px) touching its lower lip
+    from below, somewhere in the middle 80 % of its width: a red shadow or a crumb, not lip."""
+    img = image.copy()
+    colour = tuple(float(v) for v in np.median(img[lip_mask], axis=0))
+    lower = outline[outline[:, 1] > outline[:, 1].mean()]
+    x0, x1 = outline[:, 0].min(), outline[:, 0].max()
+    x = x0 + rng.uniform(0.1, 0.9) * (x1 - x0)
+    y = lower[np.argmin(np.abs(lower[:, 0] - x)), 1]
+    radius = int(rng.integers(3, 6))
+    cv2.circle(img, (int(round(x)), int(round(y + radius - 1))), radius, colour, -1, cv2.LINE_AA)
+    return img
+
+
+def main_bench_shapefit(args: argparse.Namespace) -> int:
+    """Contours with and without the lip shape model, on clean frames and frames with a spike."""
+    from lipcap.calibration.shape import fit_shape_model
+    from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
+    from lipcap.hil_sim.synth import generate_sequence
+
+    from .metrics import point_to_polyline_distance
+
+    train = list(generate_sequence(40, seed=101, subject=args.subject))
+    calib = calibrate_thresholds([LabelledFrame(str(k), f.image, f.lip_mask)
+                                  for k, f in enumerate(train[:15])]).calibration
+    plain = Extractor(calib, adapt_lighting=False)
+    model = fit_shape_model([plain(f.image).contour for f in train], calib, n_components=3)
+    fitted = Extractor(calib, adapt_lighting=False, shape_model=model)
+    rng = np.random.default_rng(5)
+    scores = {(n, kind): ([], []) for n in ("column scan", "shape model") for kind in ("clean", "spiked")}
+    fit_ms = []
+    test = generate_sequence(args.frames, seed=202, subject=args.subject)
+    for f in tqdm(test, total=args.frames, unit="frame", file=sys.stderr, desc="frames", disable=None):
+        for kind, img in (("clean", f.image), ("spiked", spiked(f.image, f.outline, f.lip_mask, rng))):
+            for name, ex in (("column scan", plain), ("shape model", fitted)):
+                parts: dict = {}
+                r = ex(img, timings=parts)
+                if not r.found:
+                    continue
+                scores[(name, kind)][0].append(contour_error(r.contour, f.outline))
+                scores[(name, kind)][1].append(point_to_polyline_distance(r.contour, f.outline).max())
+                if "shape_fit" in parts and name == "shape model":
+                    fit_ms.append(parts["shape_fit"] * 1e3)
+    print(f"lipcap bench shapefit — synthetic subject {args.subject}, {args.frames} test frames, each also with "
+          "a lip-coloured blob touching the lower lip; model: 3 components from 40 frames of another sequence")
+    print(f"  {'contour':<13}{'frames':<8}{'median px':>10}{'worst point p50':>17}{'p95':>8}{'max':>8}")
+    out = {}
+    for (name, kind), (err, worst) in scores.items():
+        e, w = np.asarray(err), np.asarray(worst)
+        row = {"median_px": float(np.median(e)), "worst_p50_px": float(np.median(w)),
+               "worst_p95_px": float(np.percentile(w, 95)), "worst_max_px": float(w.max()), "found": int(e.size)}
+        out[f"{name}/{kind}"] = row
+        print(f"  {name:<13}{kind:<8}{row['median_px']:>10.3f}{row['worst_p50_px']:>17.2f}"
+              f"{row['worst_p95_px']:>8.2f}{row['worst_max_px']:>8.2f}")
+    print(f"  shape fit: median {np.median(fit_ms):.3f} ms/frame")
+    if args.json:
+        atomic_write(args.json, json.dumps({"rows": out, "shape_fit_ms": float(np.median(fit_ms))}, indent=2) + "\n")
+    return 0

@@ -14,8 +14,9 @@ make such shapes. So, per frame:
    reconstruction's edge at that column is taken. Residuals beyond
    ``max(min_outlier_px, k × robust scale)`` (scale: 1.4826 × the median
    absolute residual) are outliers: those columns take the model's edge.
-3. Steps 1-2 repeat (``iterations``) with the repaired edges, so the outliers
-   stop pulling the coefficients.
+3. Steps 1-2 repeat (at most ``iterations`` times, until the same columns
+   are outliers again) with the repaired edges, so the outliers stop pulling
+   the coefficients.
 
 Columns the model explains keep their measured sub-pixel edge: the model
 (3-5 components) is far smoother than a lip, and replacing every point by
@@ -115,7 +116,13 @@ def constrain_edges(edges: LipEdges, model: LipShapeModel,
         predicted = np.concatenate([top, bottom])
         resid = measured - predicted
         scale = 1.4826 * float(np.median(np.abs(resid - np.median(resid))))
-        replaced = np.abs(resid) > max(config.min_outlier_px, config.k * scale)
+        now = np.abs(resid) > max(config.min_outlier_px, config.k * scale)
+        settled = np.array_equal(now, replaced)
+        replaced = now
+        if not replaced.any():
+            return ShapeFit(edges, 0, int(measured.size))
         fixed = np.where(replaced, predicted, measured)
         current = replace(edges, top=fixed[: x.size], bottom=fixed[x.size :])
+        if settled:  # the same columns again: the fit will not move
+            break
     return ShapeFit(current, int(replaced.sum()), int(measured.size))

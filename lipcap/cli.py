@@ -232,6 +232,14 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
                    help="lip colour classifier calibrated (see 'lipcap calibrate thresholds --help')")
     a.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     a.set_defaults(func=_run("lipcap.host.bench", "main_bench_accuracy"))
+    sf = bsub.add_parser(
+        "shapefit", help="contours with and without the lip shape model, clean and with a spike",
+        description="Synthetic frames, each also with a lip-coloured blob touching the lower lip: contour "
+        "error and worst point from the column scan alone and constrained by a 3-component lip model.")
+    sf.add_argument("--frames", type=argtypes.count, default=60, help="test frames (default 60)")
+    sf.add_argument("--subject", type=argtypes.seed, default=3, help="synthetic speaker (default 3)")
+    sf.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
+    sf.set_defaults(func=_run("lipcap.host.bench", "main_bench_shapefit"))
     tr = bsub.add_parser(
         "tracker", help="the temporal filter on speech: lag on fast openings, jitter at rest, R²",
         description="Run the tracker's current defaults beside the previous ones on (1) a rendered "

@@ -14,7 +14,7 @@ from lipcap.hil_sim.recording import bundled_recording, open_recording
 
 COMMANDS = [[], ["demo"], ["extract"], ["calibrate"], ["calibrate", "thresholds"], ["synth"],
             ["bench"], ["bench", "extract"], ["bench", "accuracy"], ["footage"], ["footage", "fetch"], ["footage", "evaluate"],
-            ["bench", "link"], ["bench", "tracker"], ["bench", "motion"], ["bench", "lighting"], ["link"], ["link", "selftest"], ["link", "encode"], ["link", "decode"],
+            ["bench", "link"], ["bench", "tracker"], ["bench", "motion"], ["bench", "lighting"], ["bench", "shapefit"], ["link"], ["link", "selftest"], ["link", "encode"], ["link", "decode"],
             ["calibrate", "shape"], ["calibrate", "mapping"], ["bench", "display"], ["display"], ["render"],
             ["character"], ["character", "show"], ["character", "import"], ["character", "fetch"], ["pipeline"], ["pipeline", "show"], ["replay"],
             ["bench", "sim"], ["bench", "e2e"], ["bench", "automasks"], ["bench", "enroll"], ["record"], ["run"],
