@@ -13,10 +13,10 @@ from tqdm import tqdm
 from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
 from lipcap.host.calib import Roi
 from lipcap.host.extract import Extractor
-from lipcap.host.metrics import contour_error
+from lipcap.host.metrics import contour_error, point_to_polyline_distance
 from lipcap.host.roi_follow import RoiFollower
 from lipcap.outputs import atomic_dir
-from lipcap.overlay import overlay
+from lipcap.overlay import draw_contour, overlay
 
 from .footage import fetch_clip, load_annotations, read_video
 
@@ -38,6 +38,24 @@ def _crop_view(frame, contour, truth, roi, label):
                    None if truth is None else truth - off, scale=3, label=label)
 
 
+def _sheet(tiles):
+    """Tiles two by two (a black tile fills an odd count)."""
+    return np.vstack([np.hstack(tiles[i : i + 2]) if i + 1 < len(tiles) else
+                      np.hstack([tiles[i], np.zeros_like(tiles[i])]) for i in range(0, len(tiles), 2)])
+
+
+def _held_out(frames, anns, labelled, margin, classifier):
+    """Leave one annotated frame out, calibrate on the rest, extract the one left out:
+    [(Extraction, error px or None)] in the annotations' order."""
+    out = []
+    for a in anns:
+        train = [labelled[b.frame] for b in anns if b.frame != a.frame]
+        calib = calibrate_thresholds(train, margin=margin, classifier=classifier).calibration
+        res = Extractor(calib)(frames[a.frame])
+        out.append((res, contour_error(res.contour, a.outer) if res.found else None))
+    return out
+
+
 def main_evaluate(args: argparse.Namespace) -> int:
     with atomic_dir(args.out, looks_like_ours=lambda d: (d / "summary.json").is_file()) as out:
         return _evaluate(args, out)
@@ -49,15 +67,15 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
     shape = frames[0].shape[:2]
     labelled = {a.frame: LabelledFrame(str(a.frame), frames[a.frame], a.mask(shape)) for a in anns}
 
-    # Leave one annotated frame out, calibrate on the rest, score the one left out.
     rows, tiles = [], []
-    for a in anns:
-        train = [labelled[b.frame] for b in anns if b.frame != a.frame]
-        calib = calibrate_thresholds(train, margin=args.margin, classifier=args.classifier).calibration
-        res = Extractor(calib)(frames[a.frame])
-        err = contour_error(res.contour, a.outer) if res.found else None
+    held = _held_out(frames, anns, labelled, args.margin, args.classifier)
+    base = _held_out(frames, anns, labelled, args.margin, args.compare_with) if args.compare_with else None
+    compare = []
+    for k, (a, (res, err)) in enumerate(zip(anns, held)):
         rows.append({"frame": a.frame, "found": res.found, "at_roi_edge": res.at_roi_edge, "error_px": err,
                      "error_pct_of_width": None if err is None else 100 * err / a.width,
+                     "worst_point_pct_of_width": None if not res.found else
+                     100 * float(point_to_polyline_distance(res.contour, a.outer).max()) / a.width,
                      "lip_width_px": a.width, "calibrated_on": [b.frame for b in anns if b.frame != a.frame]})
         label = f"frame {a.frame} held out: " + (f"{err:.2f} px = {100 * err / a.width:.1f} % of width"
                                                  if err is not None else "not found")
@@ -65,6 +83,14 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
         cx, cy = (int(v) for v in a.outer.mean(axis=0))
         view = Roi(max(cx - 80, 0), max(cy - 45, 0), 160, 90)
         tiles.append(_crop_view(frames[a.frame], res.contour, a.outer, view, label))
+        if base is not None:
+            b_res, b_err = base[k]
+            pct = [("-" if e is None else f"{100 * e / a.width:.1f} %") for e in (b_err, err)]
+            tile = _crop_view(frames[a.frame], res.contour, a.outer, view,
+                              f"frame {a.frame}: {args.compare_with} {pct[0]} (red), {args.classifier} {pct[1]} (blue)")
+            if b_res.found:
+                draw_contour(tile, b_res.contour - np.array([view.x, view.y]), (0, 0, 255), scale=3)
+            compare.append(tile)
         print(f"frame {a.frame:4d}: " + (f"error {err:.2f} px ({100 * err / a.width:.1f} % of the "
                                           f"{a.width:.0f} px lip width)" if err is not None else "lips not found")
               + ("; the lips reach the ROI's edge" if res.at_roi_edge else ""))
@@ -93,18 +119,22 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
                                          CLIP_FPS, (img.shape[1], img.shape[0]))
             writer.write(img)
     writer.release()
-    sheet = np.vstack([np.hstack(tiles[i : i + 2]) if i + 1 < len(tiles) else
-                       np.hstack([tiles[i], np.zeros_like(tiles[i])]) for i in range(0, len(tiles), 2)])
-    cv2.imwrite(str(out / "held_out.png"), sheet)
+    cv2.imwrite(str(out / "held_out.png"), _sheet(tiles))
+    if compare:
+        cv2.imwrite(str(out / "held_out_compare.png"), _sheet(compare))
     summary = {"held_out": rows,
                "held_out_error_pct_of_width": {"mean": float(errs.mean()) if errs.size else None,
                                                "max": float(errs.max()) if errs.size else None},
+               "held_out_worst_point_pct_of_width": max((r["worst_point_pct_of_width"] for r in rows
+                                                         if r["worst_point_pct_of_width"] is not None), default=None),
+               "classifier": args.classifier,
                "clip_frames": len(frames), "clip_frames_found": found, "clip_frames_at_roi_edge": at_edge,
                "note": "found is not correct: frames with a hand over the mouth or the mouth "
                        "outside the calibrated ROI are found wrongly or not at all (the clip is not a head rig)"}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"held-out error: mean {summary['held_out_error_pct_of_width']['mean']:.1f} %, max "
-          f"{summary['held_out_error_pct_of_width']['max']:.1f} % of the lip width over {errs.size} frames; "
+          f"{summary['held_out_error_pct_of_width']['max']:.1f} % of the lip width over {errs.size} frames "
+          f"(worst point {summary['held_out_worst_point_pct_of_width']:.1f} %, classifier {args.classifier}); "
           f"lips found in {found}/{len(frames)} clip frames, reaching the ROI's edge in {at_edge}"
           + (f" (ROI followed: moved on {follower.moves} frames)" if follower else ""))
     print(f"wrote {args.out}/held_out.png, clip_overlay.mp4, contours.jsonl, calib.json, summary.json")

@@ -351,6 +351,9 @@ def _add_footage(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--margin", type=argtypes.pixels, default=16, help="ROI margin around the masks, px")
     e.add_argument("--classifier", choices=["lab-gmm", "hsi-box"], default="lab-gmm",
                    help="lip colour classifier (see 'lipcap calibrate thresholds --help')")
+    e.add_argument("--compare-with", choices=["lab-gmm", "hsi-box"],
+                   help="also score the held-out frames with this classifier and draw both contours "
+                   "(held_out_compare.png)")
     e.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP)
     e.add_argument("--cache", help="cache folder (default $LIPCAP_CACHE or ~/.cache/lipcap)")
     e.set_defaults(func=_run("lipcap.hil_sim.footage_cli", "main_evaluate"))
