@@ -76,6 +76,9 @@ def main_bench_extract(args: argparse.Namespace) -> int:
     ).calibration
     calib = dataclasses.replace(calib, roi=Roi(0, 0, 320, 240))
     frames = [f.image for f in rendered]
+    from .classifier import _TABLES
+
+    _TABLES.clear()  # calibration built this classifier's table already: time a build of our own
     t_build = time.perf_counter()
     extractor = Extractor(calib)
     t_build = time.perf_counter() - t_build
@@ -98,7 +101,8 @@ def main_bench_extract(args: argparse.Namespace) -> int:
         return {"chain": name, "median_ms": round(med, 4), "p99_ms": round(float(np.percentile(t, 99)), 4),
                 "fps_at_median": round(1000.0 / med, 1)}
 
-    rows = [row("lipcap (LUT threshold, sub-pixel contour)", fast),
+    kind = "classifier" if calib.classifier is not None else "HSI box"
+    rows = [row(f"lipcap ({kind} LUT, sub-pixel contour)", fast),
             row("NumPy reference (float HSI, pixel contour)", ref),
             row("lipcap, fixed thresholds (no lighting adaptation)", still)]
     print(f"lipcap bench extract — {len(frames)} synthetic 320x240 frames x {args.repeat} passes, "
@@ -109,7 +113,7 @@ def main_bench_extract(args: argparse.Namespace) -> int:
     speedup = rows[1]["median_ms"] / rows[0]["median_ms"]
     print(f"  lighting adaptation costs {rows[0]['median_ms'] - rows[2]['median_ms']:.3f} ms/frame (median)")
     print(f"  speed-up over the reference (median): {speedup:.1f}x; lips found in {found}/{len(frames)}; "
-          f"threshold table built once in {t_build * 1e3:.0f} ms")
+          f"lookup table built once in {t_build * 1e3:.0f} ms")
     proj_us, map_us = _bench_projection_and_mapping(extractor, frames, calib)
     print(f"  shape-model projection (n=3, N=200): median {proj_us:.1f} us/frame; "
           f"E_map mapping: median {map_us:.1f} us/frame")
