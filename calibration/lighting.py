@@ -15,7 +15,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from lipcap.host.lighting import (LightingAdapter, LightingReference, LocalLightingAdapter, apply_gains, band_mask,
-                                  cell_centres, quad_basis, skin_band_widths)
+                                  cell_centres, fill_cells, quad_basis, skin_band_widths)
 from lipcap.host.metrics import mask_iou
 from lipcap.host.regions import keep_lip_regions
 from lipcap.host.threshold import HSIThresholds, lip_mask
@@ -49,7 +49,7 @@ def learn_local(crops: Sequence[np.ndarray], masks: Sequence[np.ndarray], refere
     for c, m in zip(crops, masks):
         d = local.measure(c, m)
         if d is not None:
-            skins.append(d + local._skin)
+            skins.append(fill_cells(d + local._skin))
     if not skins:
         return (), 0.0
     skin = np.median(np.stack(skins), axis=0)
@@ -64,7 +64,7 @@ def learn_local(crops: Sequence[np.ndarray], masks: Sequence[np.ndarray], refere
     for c, m in zip(crops, masks):
         d = local.measure(c, m)
         if d is not None:
-            residuals.append(local.residual(d))
+            residuals.append(local.residual(fill_cells(d + local._skin) - local._skin))
     bound = RESIDUAL_FACTOR * max(residuals) + RESIDUAL_MARGIN
     return poly, round(float(bound), 3)
 
@@ -118,4 +118,49 @@ def learn_lighting(crops: Sequence[np.ndarray], masks: Sequence[np.ndarray], thr
     ref = LightingReference(skin, band, gain_min=round(1.0 / hi, 4), gain_max=round(1.0 / lo, 4),
                             raw_range=reach(False))
     poly, residual_max = learn_local(crops, masks, ref)
-    return replace(ref, skin_poly=poly, local_residual_max=residual_max)
+    ref = replace(ref, skin_poly=poly, local_residual_max=residual_max)
+    if poly:
+        ref = replace(ref, local_mix_max=learn_mix_bound(crops, masks, ref, masker, min_area, max_area, base))
+    return ref
+
+
+# Mixes of light towards a colour tried for the local correction's bound, and the colours.
+MIXES = (0.2, 0.3, 0.4, 0.45, 0.5, 0.55, 0.6, 0.7, 0.8)
+# A lips' corner lit at full strength is harsher than a band crossing them: the bound marks where
+# the lips are being lost rather than the first dent in their IoU.
+MIX_IOU_DROP = 0.15
+MIX_COLOURS_BGR = ((120.0, 214.0, 255.0), (120.0, 255.0, 110.0), (255.0, 255.0, 255.0))  # yellow, green, white
+
+
+def half_lit(crop: np.ndarray, mix: float, colour_bgr) -> np.ndarray:
+    """``crop`` with its left third mixed towards ``colour_bgr`` by ``mix`` (soft edge a sixth of
+    the width; a third, so most of the ROI is unlit as under a band)."""
+    h, w = crop.shape[:2]
+    x = np.arange(w, dtype=np.float32)
+    soft = max(w / 6.0, 1.0)
+    m = mix * np.clip((w / 3.0 + 0.5 * soft - x) / soft, 0.0, 1.0)[None, :, None]
+    out = crop.astype(np.float32) * (1.0 - m) + m * np.asarray(colour_bgr, np.float32)
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+def learn_mix_bound(crops, masks, reference: LightingReference, masker, min_area: int, max_area, base: float,
+                    ) -> float:
+    """The strongest mix (as the local correction estimates it, 90th percentile over the frames)
+    after which the corrected lips are still found with a mean IoU within ``MIX_IOU_DROP`` of
+    plain light, a third of the ROI lit by each colour."""
+    from lipcap.host.lighting import LightingCorrection
+
+    last = 0.0
+    for mix in MIXES:
+        ious, estimates = [], []
+        for colour in MIX_COLOURS_BGR:
+            for c, m in zip(crops, masks):
+                corr = LightingCorrection(reference, 0.0)
+                corr.local.lip_test = masker
+                lit = corr(half_lit(c, mix, colour), None, m)
+                estimates.append(corr.fit.max_mix)
+                ious.append(mask_iou(keep_lip_regions(masker(lit), min_area, max_area).mask, m))
+        if np.mean(ious) < base - MIX_IOU_DROP:
+            break
+        last = float(np.percentile(estimates, 90))
+    return round(min(last, 0.9), 3)

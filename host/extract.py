@@ -223,7 +223,7 @@ class Extractor:
     """
 
     def __init__(self, calib: LipCalibration, n_points: int = 200, subpixel: bool = True,
-                 adapt_lighting: bool = True, lighting_tau_s: float = 0.1, local_lighting: bool = False,
+                 adapt_lighting: bool = True, lighting_tau_s: float = 0.1, local_lighting: bool = True,
                  shape_model=None) -> None:
         if n_points < 4 or n_points % 2:
             raise InputArrayError(f"n_points must be an even number >= 4, got {n_points}")
@@ -238,6 +238,8 @@ class Extractor:
                      else ThresholdLUT(calib.thresholds))
         self.lighting = (LightingCorrection(calib.lighting, lighting_tau_s, local=local_lighting)
                          if adapt_lighting and calib.lighting is not None else None)
+        if self.lighting is not None and self.lighting.local is not None:
+            self.lighting.local.lip_test = self._lut  # what the classifier calls lip is not skin
         self._lips = None  # the previous frame's lip mask: where the skin is not
 
     def __call__(self, image: np.ndarray, roi_applied: bool = False, t: float | None = None,

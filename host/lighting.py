@@ -56,6 +56,11 @@ class LightingReference:
         Largest fit residual of the local correction (90th percentile of the skin samples'
         distance from the fitted field, levels) it accepts; beyond it the light has edges
         sharper than its grid and the frame is flagged uncorrectable. 0: not checked.
+    local_mix_max : float
+        Strongest mix of light towards a colour (the local correction's estimate, a lower
+        bound) after which the corrected lips were still found at calibration (IoU within
+        0.05 of plain light, on its frames half lit by a band); beyond it the frame is
+        flagged uncorrectable. 0: not checked (older files).
     """
 
     skin_bgr: tuple[float, float, float]
@@ -65,6 +70,7 @@ class LightingReference:
     raw_range: tuple[float, float] = (1.0, 1.0)
     skin_poly: tuple[float, ...] = ()
     local_residual_max: float = 0.0
+    local_mix_max: float = 0.0
 
     def __post_init__(self) -> None:
         if any(not (math.isfinite(v) and 0 < v <= 255) for v in self.skin_bgr):
@@ -75,6 +81,8 @@ class LightingReference:
             raise ValueError(f"skin_poly must be 18 finite numbers (or empty), got {len(self.skin_poly)}")
         if not (math.isfinite(self.local_residual_max) and self.local_residual_max >= 0):
             raise ValueError(f"local_residual_max must be >= 0, got {self.local_residual_max}")
+        if not 0.0 <= self.local_mix_max < 1.0:
+            raise ValueError(f"local_mix_max must be in [0, 1), got {self.local_mix_max}")
         if not (0 < self.gain_min <= 1.0 <= self.gain_max):
             raise ValueError(f"need 0 < gain_min <= 1 <= gain_max, got {self.gain_min}, {self.gain_max}")
 
@@ -325,6 +333,20 @@ def fill_cells(values: np.ndarray) -> np.ndarray:
     return out
 
 
+def mix_weight(d: np.ndarray, skin: np.ndarray, noise: float = 6.0) -> np.ndarray:
+    """The smallest weight ``w`` (cy, cx) by which mixing the skin towards a displayable colour
+    gives the change ``d`` (cy, cx, 3): a lower bound of the light's mix, exact for light with a
+    channel at full scale (saturated or white) and for dimming.
+
+    The weight comes from the change less ``noise`` levels (the skin's own variation: a few levels
+    in a channel with little headroom, skin R ~180, would otherwise read as a strong mix).
+    """
+    shrunk = np.sign(d) * np.maximum(np.abs(d) - noise, 0.0)
+    up = shrunk / np.maximum(255.0 - skin, 1.0)  # towards a brighter colour: C reaches 255 in some channel
+    down = -shrunk / np.maximum(skin, 1.0)  # towards a darker one: C reaches 0
+    return np.clip(np.maximum(up, down).max(axis=-1), 0.0, 0.95)
+
+
 def mix_correction(d: np.ndarray, skin: np.ndarray, model: str = "mix",
                    noise: float = 6.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-cell gain ``G`` and offset ``B`` with ``in = G·out + B``, from the skin's change ``d``.
@@ -347,22 +369,16 @@ def mix_correction(d: np.ndarray, skin: np.ndarray, model: str = "mix",
     G : ndarray, shape (cy, cx, 3), or None for ``offset`` (a gain of 1)
     B : ndarray, shape (cy, cx, 3)
     w : ndarray, shape (cy, cx)
-        Mix weight (``mix``); for the others, the equivalent ``1 - 1/max gain``.
+        The light's mix weight as :func:`mix_weight` estimates it (for every model).
     """
+    if model not in LOCAL_MODELS:
+        raise ValueError(f"model must be one of {LOCAL_MODELS}, got {model!r}")
+    w = mix_weight(d, skin, noise)
     if model == "offset":
-        return None, -d, np.zeros(d.shape[:2], d.dtype)
+        return None, -d, w
     if model == "gain":
         g = skin / np.maximum(skin + d, 1.0)
-        return g, np.zeros_like(d), 1.0 - 1.0 / np.maximum(g.max(axis=-1), 1.0)
-    if model != "mix":
-        raise ValueError(f"model must be one of {LOCAL_MODELS}, got {model!r}")
-    # The weight comes from the change less the skin's own variation (texture, noise): a few
-    # levels in a channel with little headroom (skin R ~180) would otherwise read as a strong mix
-    # and stretch the lip contrast by it. Small changes are thus corrected as offsets.
-    shrunk = np.sign(d) * np.maximum(np.abs(d) - noise, 0.0)
-    up = shrunk / np.maximum(255.0 - skin, 1.0)  # towards a brighter colour: C reaches 255 in some channel
-    down = -shrunk / np.maximum(skin, 1.0)  # towards a darker one: C reaches 0
-    w = np.clip(np.maximum(up, down).max(axis=-1), 0.0, 0.95)
+        return g, np.zeros_like(d), w
     g = 1.0 / (1.0 - w)
     return np.repeat(g[..., None], 3, axis=-1), -(w[..., None] * skin + d) * g[..., None], w
 
@@ -376,8 +392,9 @@ class LocalFit:
     active : bool
         The light varied across the ROI beyond the deadband and the crop was corrected.
     uncorrectable : bool
-        The light could not be corrected: too little skin in view, skin the grid cannot follow
-        (a light edge sharper than a cell), or a mix beyond the calibrated gain bound.
+        The light varies across the ROI in a way the correction cannot undo: skin the grid
+        cannot follow (a light edge sharper than a cell: fit residual beyond the calibrated
+        bound), or a mix beyond the calibrated gain bound.
     peak : float
         Largest variation of the skin's change across the ROI (max - min over cells, the
         largest over B, G, R), levels.
@@ -418,6 +435,10 @@ class LocalLightingAdapter:
         if time_constant_s < 0:
             raise ValueError("time_constant_s must be >= 0")
         self.reference, self.model, self.tau, self.deadband = reference, model, time_constant_s, deadband
+        # ``lip_test(pixels) -> bool mask``: the extraction's classifier. Samples it calls lip are
+        # never taken for skin, whatever the previous frame's mask said (a mouth that moved).
+        self.lip_test = None
+        self.gains_hint: Optional[np.ndarray] = None  # B, G, R gains the samples are tested under
         self._shape: Optional[tuple[int, int]] = None
         self._d: Optional[np.ndarray] = None
         self._t: Optional[float] = None
@@ -434,32 +455,40 @@ class LocalLightingAdapter:
         self._cells = self._skin.shape[:2]
         self._strips = band_mask(shape, self.reference.band)[s // 2 :: s, s // 2 :: s]
 
-    def skin_samples(self, lips: Optional[np.ndarray]) -> np.ndarray:
-        """Which samples of the cell grid are skin: outside the previous frame's dilated mouth
-        (its lip mask with the rows between the lips), or the band strips when there is none."""
-        if lips is None or lips.shape != self._shape or not lips.any():
-            return self._strips
+    def skin_samples(self, lips: Optional[np.ndarray], seen: Optional[np.ndarray] = None) -> np.ndarray:
+        """Which samples of the cell grid are skin: outside the dilated mouth (the lip samples of
+        the previous frame's mask and those ``seen`` as lip in this one, with the samples between
+        the lips: teeth and mouth cavity), or the band strips when neither shows lips."""
         s = CELL_PX // CELL_SAMPLES
-        m = lips[s // 2 :: s, s // 2 :: s]
+        m = lips[s // 2 :: s, s // 2 :: s] if lips is not None and lips.shape == self._shape else None
+        if seen is not None:
+            m = seen if m is None else (m | seen)
+        if m is None or not m.any():
+            return self._strips
         # The mouth: every sample between the top and bottom lip pixel of its column.
         mouth = np.logical_or.accumulate(m, axis=0) & np.logical_or.accumulate(m[::-1], axis=0)[::-1]
         r = -(-MOUTH_GUARD_PX // s)
         mouth = cv2.dilate(mouth.view(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)).view(bool)
         return ~mouth
 
-    def measure(self, crop: np.ndarray, lips: Optional[np.ndarray] = None) -> np.ndarray:
-        """The skin's change from the calibration per cell, shape (cy, cx, 3), B, G, R levels;
-        None when hardly any skin is in view."""
+    def measure(self, crop: np.ndarray, lips: Optional[np.ndarray] = None) -> Optional[np.ndarray]:
+        """The skin's change from the calibration per cell, shape (cy, cx, 3), B, G, R levels (NaN
+        in cells with too little skin); None when hardly any skin is in view."""
         if self._shape != crop.shape[:2]:
             self._setup(crop.shape[:2])
             self.reset()
         s = CELL_PX // CELL_SAMPLES
-        self._sub = crop[s // 2 :: s, s // 2 :: s]
-        self._skin_ok = self.skin_samples(lips)
+        self._sub = sub = np.ascontiguousarray(crop[s // 2 :: s, s // 2 :: s])
+        seen = None
+        if self.lip_test is not None:
+            g = self.gains_hint
+            seen = self.lip_test(apply_gains(sub, g) if g is not None and np.any(np.abs(g - 1.0) >= DEADBAND)
+                                 else sub)
+        self._skin_ok = self.skin_samples(lips, seen)
         med = cell_means(self._sub, self._skin_ok, self._cells)
         if np.isfinite(med[..., 0]).mean() < 0.2:  # hardly any skin in view to measure the light on
             return None
-        return fill_cells(med) - self._skin
+        return med - self._skin  # NaN where a cell holds too little skin (see __call__)
 
     def residual(self, d: np.ndarray) -> float:
         """Mean distance (levels, mean over B, G, R) of the last measured skin samples from the
@@ -486,24 +515,37 @@ class LocalLightingAdapter:
             The previous frame's lip mask in this crop's coordinates.
         """
         d = self.measure(crop, lips)
-        if d is None:
-            self.fit = LocalFit(uncorrectable=True, residual=float("inf"))
+        if d is None:  # no skin to measure on (the lips fill the ROI): the global gains alone, as before
+            self.fit = LocalFit()
+            self._d = None
             return crop
-        if self._d is not None and t is not None and self._t is not None and t > self._t and self.tau > 0:
-            d = self._d + (1.0 - math.exp(-(t - self._t) / self.tau)) * (d - self._d)
-        self._d, self._t = d, t
-        # Variation across the ROI, per channel, of the change smoothed over 3x3 cells (skin
+        # Variation across the ROI, per channel, of the change averaged over 3x3 cells (skin
         # texture averages out, a band does not); a uniform change is left to the global gains.
-        flat = cv2.blur(d, (3, 3), borderType=cv2.BORDER_REPLICATE).reshape(-1, 3)
+        known = np.isfinite(d[..., 0]).astype(np.float32)
+        num = cv2.blur(np.where(known[..., None] > 0, d, 0), (3, 3), borderType=cv2.BORDER_REPLICATE)
+        den = cv2.blur(known, (3, 3), borderType=cv2.BORDER_REPLICATE)
+        seen = den > 0.3
+        smooth = num / np.maximum(den, 1e-6)[..., None]
+        flat = smooth[seen]
         spread = float((flat.max(axis=0) - flat.min(axis=0)).max())
         if spread < self.deadband:
             self.fit = LocalFit(peak=spread)
+            self._d = None  # the smoothing restarts when the light next varies
             return crop
+        d = fill_cells(d + self._skin) - self._skin  # cells of the mouth from the skin around them
+        if self._d is not None and t is not None and self._t is not None and t > self._t and self.tau > 0:
+            d = self._d + (1.0 - math.exp(-(t - self._t) / self.tau)) * (d - self._d)
+        self._d, self._t = d, t
         G, B, w = mix_correction(d, self._skin, self.model)
-        max_mix = float(w.max())
+        # The light's strength judged on the 3x3-averaged change of measured cells (a cell with a
+        # few teeth or lip pixels taken for skin must not decide it), less its median over the ROI
+        # (a uniform change, e.g. the sequence's own light drift, is the gains' part, not the band's).
+        varying = smooth - np.median(flat, axis=0)
+        max_mix = float(mix_weight(varying, self._skin)[seen].max())
         residual = self.residual(d)
         ref = self.reference
-        uncorrectable = (max_mix > 1.0 - 1.0 / ref.gain_max
+        uncorrectable = ((ref.local_mix_max > 0 and max_mix > ref.local_mix_max)
+                         or (self.model == "mix" and max_mix > 1.0 - 1.0 / ref.gain_max)  # its gain 1/(1-w)
                          or (ref.local_residual_max > 0 and residual > ref.local_residual_max))
         self.fit = LocalFit(True, bool(uncorrectable), spread, max_mix, residual)
         return apply_field(crop, G, B)
@@ -585,5 +627,9 @@ class LightingCorrection:
     def __call__(self, crop: np.ndarray, t: Optional[float] = None, lips: Optional[np.ndarray] = None) -> np.ndarray:
         """The crop under the calibration light; see :meth:`LocalLightingAdapter.__call__`."""
         if self.local is not None:
+            # Local first: gains estimated on strips the band lights would skew the whole ROI
+            # (measured: green band p95 1.2 px local-first, 5.4 px gains-first). The classifier
+            # test of the skin samples sees them under the last frame's gains.
+            self.local.gains_hint = self.global_gains.gains
             crop = self.local(crop, t, lips)  # crop itself unless the light varies across the ROI
         return self.global_gains(crop, t)
