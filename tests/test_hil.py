@@ -15,6 +15,7 @@ from lipcap.hil_sim.recording import bundled_recording, open_recording
 from lipcap.host.calib import LipCalibration
 from lipcap.host.extract import Extractor
 from lipcap.host.frame_source import iter_frames
+from lipcap.host.metrics import contour_error
 from lipcap.live import count_state, opening_pairs, run_chain
 from lipcap.puppet.gl import DisplayError, headless_context
 from lipcap.puppet.measure import frame_opening_px
@@ -151,6 +152,28 @@ def test_projector_light_sweep(models, tmp_path):
     ex = Extractor(LipCalibration.load(models / "calib.json"))
     steady = [ex(f.image, t=f.index / 15.0).light_gains for f in iter_frames(open_recording(bundled_recording()).frames_dir)]
     np.testing.assert_allclose(gains[70:], np.array(steady)[70:], atol=0.03)
+    rendered, true = opening_pairs(out, TRUE_OPENING)
+    assert np.corrcoef(rendered, true)[0, 1] >= 0.85
+
+
+@pytest.mark.parametrize("colour", ["yellow", "white"])
+def test_coloured_light_band_moving_across_the_mouth(models, tmp_path, colour):
+    """A band of projector light (a fifth of the frame wide, mixing up to 45 % towards its colour)
+    sweeps sideways across the face every 4 s: it lights one corner of the mouth and not the
+    other. The local correction measures the skin around the lips on a grid and undoes the band:
+    the user sees the dog keep speaking, and the contours sent stay on the true lips. (A green
+    band is not yet corrected to this standard: see README, lighting.)"""
+    run_err, display_err, log, frames, sent, out = chain(
+        tmp_path, models, run_args=["--light-band", "0.45", "--light-band-colour", colour, "--contours"])
+    assert len(sent) == 120
+    found = np.array([s["found"] for s in sent])
+    assert found.mean() >= 0.99, found.mean()
+    truth = open_recording(bundled_recording()).truth()
+    errors = [contour_error(np.array(s["contour"]), np.array(t["outline"])) for s, t in zip(sent, truth) if s["found"]]
+    p95 = float(np.percentile(errors, 95))
+    print(f"HIL light band {colour}: lips in {found.mean():.1%} of frames, contour error median "
+          f"{np.median(errors):.2f} px, p95 {p95:.2f} px, max {max(errors):.2f} px")
+    assert p95 <= 2.0, p95
     rendered, true = opening_pairs(out, TRUE_OPENING)
     assert np.corrcoef(rendered, true)[0, 1] >= 0.85
 
