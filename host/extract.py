@@ -223,7 +223,7 @@ class Extractor:
     """
 
     def __init__(self, calib: LipCalibration, n_points: int = 200, subpixel: bool = True,
-                 adapt_lighting: bool = True, lighting_tau_s: float = 0.1, local_lighting: bool = True,
+                 adapt_lighting: bool = True, lighting_tau_s: float = 0.1, local_lighting: bool = False,
                  shape_model=None) -> None:
         if n_points < 4 or n_points % 2:
             raise InputArrayError(f"n_points must be an even number >= 4, got {n_points}")

@@ -66,7 +66,7 @@ def main_extract(args: argparse.Namespace) -> int:
     # A sequence is tracked as the live run tracks it: lighting smoothed over frames and, with a
     # model, the coefficients filtered, outliers held. --independent treats every image alone.
     extractor = Extractor(calib, n_points=args.points, adapt_lighting=not args.fixed_thresholds,
-                          shape_model=None if args.unconstrained else model)
+                          local_lighting=args.local_lighting, shape_model=None if args.unconstrained else model)
     options = parse_tracker_options(args.tracker)  # checked even when unused: a typo is an error
     if args.tracker and (args.independent or model is None):
         raise ConfigError("--tracker filters the coefficients of a sequence: it needs --model and no "

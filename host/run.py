@@ -124,7 +124,7 @@ def main_run(args: argparse.Namespace) -> int:
                           f"{args.model}'s {model.identity()}); re-run 'lipcap calibrate mapping' with this model "
                           f"(mapping files written before identities became machine-independent need it too)")
     extractor = Extractor(calib, n_points=model.n_points, adapt_lighting=not args.fixed_thresholds,
-                          shape_model=None if args.unconstrained else model)
+                          local_lighting=args.local_lighting, shape_model=None if args.unconstrained else model)
     if extractor.lighting is None and not args.fixed_thresholds:
         print(f"lipcap run: {args.calib} has no lighting reference (written before lighting adaptation); "
               "thresholds stay fixed — recalibrate to follow lighting changes", file=sys.stderr)

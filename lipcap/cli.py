@@ -51,6 +51,10 @@ def _add_extract(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=argtypes.rate,
                    help="frame rate of a folder of images (default: the recording's or video's own, else 30)")
     p.add_argument("--fixed-thresholds", action="store_true", help="do not adapt the thresholds to lighting")
+    p.add_argument("--local-lighting", action="store_true",
+                   help="also correct light that varies across the ROI (a projector band; "
+                   "lipcap/host/lighting.py). Off by default: on real footage with a moving head it "
+                   "flags good frames as uncorrectable")
     p.add_argument("--unconstrained", action="store_true",
                    help="with --model: keep the column scan's contour as is (no shape-model repair of "
                    "edge columns the model cannot explain, see lipcap/host/shape_fit.py)")
@@ -541,6 +545,10 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--report-every", type=argtypes.seconds, default=2.0, help="seconds between statistics lines")
     p.add_argument("--fixed-thresholds", action="store_true",
                    help="do not adapt the colour thresholds to lighting changes (see lipcap/host/lighting.py)")
+    p.add_argument("--local-lighting", action="store_true",
+                   help="also correct light that varies across the ROI (a projector band; "
+                   "lipcap/host/lighting.py). Off by default: on real footage with a moving head it "
+                   "flags good frames as uncorrectable")
     p.add_argument("--unconstrained", action="store_true",
                    help="keep the column scan's contour as is (no shape-model repair of edge columns "
                    "the lip model cannot explain, see lipcap/host/shape_fit.py)")

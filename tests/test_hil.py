@@ -164,7 +164,7 @@ def test_coloured_light_band_moving_across_the_mouth(models, tmp_path, colour):
     the user sees the dog keep speaking, and the contours sent stay on the true lips. (A green
     band is not yet corrected to this standard: see README, lighting.)"""
     run_err, display_err, log, frames, sent, out = chain(
-        tmp_path, models, run_args=["--light-band", "0.45", "--light-band-colour", colour, "--contours"])
+        tmp_path, models, run_args=["--light-band", "0.45", "--light-band-colour", colour, "--contours", "--local-lighting"])
     assert len(sent) == 120
     found = np.array([s["found"] for s in sent])
     assert found.mean() >= 0.99, found.mean()

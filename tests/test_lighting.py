@@ -240,7 +240,7 @@ def test_local_correction_recovers_a_smooth_coloured_light(natural):
     frame = f.image.copy()
     frame[r.y : r.y + r.h, r.x : r.x + r.w] = lit
     truth_outline = next(generate_sequence(1, seed=404, lips="natural", subject=SUBJECT)).outline
-    local, gains = Extractor(natural), Extractor(natural, local_lighting=False)
+    local, gains = Extractor(natural, local_lighting=True), Extractor(natural, local_lighting=False)
     for ex in (local, gains):
         ex(f.image)  # the previous frame, in plain light
     e_local = contour_error(local(frame).contour, truth_outline)
