@@ -255,7 +255,7 @@ def test_light_beyond_correction_is_flagged_and_reported_without_lips(natural):
     """A band mixing 90 % towards white across the mouth: the correction cannot restore the lips,
     the frames say so (light_uncorrectable) and carry no contour; at 30 % nothing is flagged and
     the contour is right."""
-    ex = Extractor(natural)
+    ex = Extractor(natural, local_lighting=True)
     strong = LightBand(strength=0.9, colour="white", tilt_deg=0.0, phase=0.5)  # centred on the frame
     flagged = []
     for k, f in enumerate(generate_sequence(4, seed=505, lips="natural", subject=SUBJECT)):
@@ -264,7 +264,7 @@ def test_light_beyond_correction_is_flagged_and_reported_without_lips(natural):
         if res.light_uncorrectable:
             assert not res.found and res.contour is None and res.light_local
     assert sum(flagged) >= 3, flagged
-    ex = Extractor(natural)
+    ex = Extractor(natural, local_lighting=True)
     usual = LightBand(strength=0.3, colour="white", tilt_deg=0.0, phase=0.5)
     for k, f in enumerate(generate_sequence(4, seed=505, lips="natural", subject=SUBJECT)):
         res = ex(apply_light_band(f.image, usual, 0.0), t=k / 15)
