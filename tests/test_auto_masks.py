@@ -118,7 +118,7 @@ def test_cli_option_combinations(tmp_path):
 
 def test_real_footage_masks_when_cached():
     from lipcap.calibration.bench_automasks import real_rows
-    from lipcap.hil_sim.footage import cache_dir
+    from lipcap.registry_fetch import cache_dir
 
     if not (cache_dir() / "WolfgangLanger_Pexels.mp4").is_file():
         pytest.skip("real clip not cached (fetch it with 'lipcap footage fetch'); tests never download")
