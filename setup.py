@@ -35,6 +35,8 @@ setup(
         # lipcap batch: one task per recording on a Dask cluster; tables as Parquet
         "dask[distributed]>=2024.8",
         "pyarrow>=16",
+        # compiled loops for the per-frame vision steps (host/kernels.py)
+        "numba>=0.61,<0.69",
     ],
     extras_require={
         "dev": [
