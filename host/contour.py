@@ -39,6 +39,7 @@ import numpy as np
 
 from lipcap.errors import InputArrayError
 
+from . import kernels
 from .validate import check_bgr_image, check_mask
 
 # Rows sampled outside and inside the edge to estimate the local skin and lip colours.
@@ -88,12 +89,8 @@ def scan_columns(mask: np.ndarray, bbox: tuple[int, int, int, int] | None = None
             return ColumnEdges(e, e, e)
         bbox = (int(xs.min()), int(ys.min()), int(xs.max()), int(ys.max()))
     x0, y0, x1, y1 = bbox
-    sub = mask[y0 : y1 + 1, x0 : x1 + 1]
-    has = sub.any(axis=0)
-    top = sub.argmax(axis=0)
-    bottom = sub.shape[0] - 1 - sub[::-1].argmax(axis=0)
-    cols = np.flatnonzero(has)
-    return ColumnEdges(cols + x0, top[cols] + y0, bottom[cols] + y0)
+    cols, top, bottom = kernels.scan_columns(mask[y0 : y1 + 1, x0 : x1 + 1])
+    return ColumnEdges(cols + x0, top + y0, bottom + y0)
 
 
 def _abs_slope(edges: np.ndarray) -> np.ndarray:
@@ -108,17 +105,10 @@ def _abs_slope(edges: np.ndarray) -> np.ndarray:
     return s
 
 
-def _refine_lines(
-    proj: np.ndarray,
-    start_row: np.ndarray,
-    start_col: np.ndarray,
-    inward: np.ndarray,
-    vertical: np.ndarray,
-    half: np.ndarray,
-    slope: np.ndarray,
-    n_cols: int,
-) -> tuple[np.ndarray, float]:
-    """Sub-pixel edge offsets along many pixel lines of a projected image at once.
+def _refine_lines(proj: np.ndarray, start_row: np.ndarray, start_col: np.ndarray, inward: np.ndarray,
+                  vertical: np.ndarray, half: np.ndarray, slope: np.ndarray, n_cols: int) -> tuple[np.ndarray, float]:
+    """Sub-pixel edge offsets along many pixel lines of a projected image at once
+    (:func:`lipcap.host.kernels.refine_lines` with this module's window sizes).
 
     Line ``j`` starts at its first lip pixel ``(start_row[j], start_col[j])``
     and moves into the lip by ``inward[j]`` (+1 or -1) rows when
@@ -135,35 +125,8 @@ def _refine_lines(
     contrast : float
         Mean |lip level - skin level| over the lines.
     """
-    pad = _MAX_HALF_WINDOW + max(_OUT_OFFSET) + 1
-    padded = cv2.copyMakeBorder(proj, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
-    width = padded.shape[1]
-    flat = padded.ravel()
-    stride = inward * np.where(vertical, width, 1)
-    k = np.arange(-_MAX_HALF_WINDOW, _MAX_HALF_WINDOW + 1)
-    start = (start_row + pad) * width + (start_col + pad)
-    prof = flat[start[:, None] + stride[:, None] * k[None, :]].astype(np.float32)  # (L, 2K+1)
-    c = _MAX_HALF_WINDOW
-    out_level = 0.5 * (prof[:, c - _OUT_OFFSET[0]] + prof[:, c - _OUT_OFFSET[1]])
-    rows = np.arange(prof.shape[0])
-    in_level = 0.5 * (prof[rows, c + np.minimum(_IN_OFFSET[0], half)]
-                      + prof[rows, c + np.minimum(_IN_OFFSET[1], half)])
-    if n_cols > 1:  # levels vary slowly along the mouth: average neighbouring columns
-        both = np.stack([out_level[: 2 * n_cols], in_level[: 2 * n_cols]]).reshape(4, n_cols)
-        both = cv2.blur(both, (7, 1), borderType=cv2.BORDER_REPLICATE).reshape(2, 2 * n_cols)
-        out_level[: 2 * n_cols], in_level[: 2 * n_cols] = both
-    span = in_level - out_level
-    contrast = float(np.abs(span).mean())
-    span[np.abs(span) < 1e-6] = 1e-6
-    cov = (prof - out_level[:, None]) / span[:, None]
-    np.clip(cov, 0.0, 1.0, out=cov)
-    widen = np.ceil(slope * 0.5).astype(np.int64)
-    w_out = np.minimum(2 + widen, _MAX_HALF_WINDOW)
-    w_in = np.minimum(np.minimum(1 + widen, _MAX_HALF_WINDOW), half)
-    in_window = (k[None, :] >= -w_out[:, None]) & (k[None, :] <= w_in[:, None])
-    total = (cov * in_window).sum(axis=1)
-    # Coverages over the window [-w_out, w_in] sum to (w_in + 0.5) - edge.
-    return w_in + 0.5 - total, contrast
+    return kernels.refine_lines(proj, start_row, start_col, inward, vertical, half, slope, n_cols,
+                                _MAX_HALF_WINDOW, _OUT_OFFSET, _IN_OFFSET)
 
 
 def _edge_samples(plane: np.ndarray, cols: ColumnEdges, oy: int, ox: int) -> tuple[np.ndarray, np.ndarray]:
@@ -199,14 +162,8 @@ def _resample_loop(xs: np.ndarray, ys: np.ndarray, corner: int, half: int) -> np
     vertex 0) so that each of its two halves, split at vertex ``corner``, gets
     ``half`` points evenly spaced by arc length, starting at vertex 0 and at
     vertex ``corner``."""
-    seg = np.hypot(np.diff(xs), np.diff(ys))
-    s = np.empty(xs.size)
-    s[0] = 0.0
-    np.cumsum(seg, out=s[1:])
-    split, total = s[corner], s[-1]
-    frac = np.arange(half) / half
-    t = np.concatenate([frac * split, split + frac * (total - split)])
-    return np.stack([np.interp(t, s, xs), np.interp(t, s, ys)], axis=1)
+    return kernels.resample_loop(np.ascontiguousarray(xs, np.float64), np.ascontiguousarray(ys, np.float64),
+                                 int(corner), int(half))
 
 
 @dataclass(frozen=True)

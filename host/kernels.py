@@ -1,0 +1,228 @@
+"""Compiled loops of the per-frame vision steps (numba, compiled on first use and cached on disk).
+
+Each kernel is one pass over small arrays that NumPy would spread over a dozen
+calls: at camera rate the calls, not the arithmetic, were the cost (issue #16:
+the chain at ≤ 0.15 × the plain NumPy reference). Callers keep the checks and
+the documented behaviour; these functions trust their arguments.
+
+Coordinates: ``x`` = column, ``y`` = row, pixel centres at integers.
+"""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+# cache=True: compiled once per machine (under __pycache__), later processes load it in milliseconds.
+_jit = numba.njit(cache=True, nogil=True, boundscheck=False)
+
+
+@_jit
+def scan_columns(sub):
+    """First lip row from the top and from the bottom of every column of a mask.
+
+    Parameters
+    ----------
+    sub : ndarray, shape (h, w), bool
+        The mask (or its bounding box).
+
+    Returns
+    -------
+    cols, top, bottom : ndarray, shape (C,), int64
+        Columns holding lip pixels (increasing) and their first rows from the top / bottom.
+    """
+    h, w = sub.shape
+    cols = np.empty(w, np.int64)
+    top = np.empty(w, np.int64)
+    bottom = np.empty(w, np.int64)
+    n = 0
+    for c in range(w):
+        t = -1
+        for r in range(h):
+            if sub[r, c]:
+                t = r
+                break
+        if t < 0:
+            continue
+        b = h - 1
+        while not sub[b, c]:
+            b -= 1
+        cols[n] = c
+        top[n] = t
+        bottom[n] = b
+        n += 1
+    return cols[:n], top[:n], bottom[:n]
+
+
+@_jit
+def _box_run(v, start, n, radius, out):
+    """Mean over ``2 radius + 1`` neighbours along ``v[start:start+n]``, ends replicated."""
+    for i in range(n):
+        s = 0.0
+        for d in range(-radius, radius + 1):
+            j = min(max(i + d, 0), n - 1)
+            s += v[start + j]
+        out[start + i] = s / (2 * radius + 1)
+
+
+@_jit
+def refine_lines(proj, start_row, start_col, inward, vertical, half, slope, n_cols,
+                 max_half, out_offsets, in_offsets):
+    """Sub-pixel edge offsets along pixel lines of a plane (see :mod:`lipcap.host.contour`, step 2).
+
+    Line ``j`` starts at its first lip pixel ``(start_row[j], start_col[j])`` and moves into
+    the lip by ``inward[j]`` (+1 or -1) rows when ``vertical[j]``, else columns; samples beyond
+    the plane repeat its border. The skin level is the mean of the samples ``out_offsets``
+    outside, the lip level of those ``in_offsets`` inside (no deeper than ``half[j]``); for
+    lines ``0 … 2 n_cols - 1`` (two runs of neighbouring columns) both levels are averaged
+    over 7 neighbours along the run. Coverage ``c = clip((v - skin) / (lip - skin), 0, 1)``
+    summed over the window ``[-w_out, w_in]`` (widened by ``slope``) is ``w_in + 0.5 - edge``.
+
+    Parameters
+    ----------
+    proj : ndarray, shape (h, w), uint8 or float32
+    start_row, start_col, inward, half : ndarray, shape (L,), int64
+    vertical : ndarray, shape (L,), bool
+    slope : ndarray, shape (L,), float64
+        |d edge / d column| at each line (0 for the corner lines).
+    n_cols : int
+    max_half : int
+        Widest half-window (samples each side of the start pixel).
+    out_offsets, in_offsets : tuple of two ints
+
+    Returns
+    -------
+    offsets : ndarray, shape (L,), float64
+        Edge position along each line, pixels inward from the start pixel's centre.
+    contrast : float
+        Mean |lip level - skin level| over the lines.
+    """
+    h, w = proj.shape
+    n_lines = start_row.size
+    k = 2 * max_half + 1
+    prof = np.empty((n_lines, k))
+    out_level = np.empty(n_lines)
+    in_level = np.empty(n_lines)
+    for j in range(n_lines):
+        dr = inward[j] if vertical[j] else 0
+        dc = 0 if vertical[j] else inward[j]
+        for i in range(k):
+            step = i - max_half
+            r = min(max(start_row[j] + dr * step, 0), h - 1)
+            c = min(max(start_col[j] + dc * step, 0), w - 1)
+            prof[j, i] = proj[r, c]
+        out_level[j] = 0.5 * (prof[j, max_half - out_offsets[0]] + prof[j, max_half - out_offsets[1]])
+        in_level[j] = 0.5 * (prof[j, max_half + min(in_offsets[0], half[j])]
+                             + prof[j, max_half + min(in_offsets[1], half[j])])
+    if n_cols > 1:  # levels vary slowly along the mouth: average neighbouring columns
+        tmp = np.empty(2 * n_cols)
+        for level in (out_level, in_level):
+            for run in range(2):
+                _box_run(level, run * n_cols, n_cols, 3, tmp)
+            level[: 2 * n_cols] = tmp
+    offsets = np.empty(n_lines)
+    contrast = 0.0
+    for j in range(n_lines):
+        span = in_level[j] - out_level[j]
+        contrast += abs(span)
+        if abs(span) < 1e-6:
+            span = 1e-6
+        widen = int(np.ceil(slope[j] * 0.5))
+        w_out = min(2 + widen, max_half)
+        w_in = min(min(1 + widen, max_half), half[j])
+        total = 0.0
+        for i in range(max_half - w_out, max_half + w_in + 1):
+            cov = (prof[j, i] - out_level[j]) / span
+            total += min(max(cov, 0.0), 1.0)
+        offsets[j] = w_in + 0.5 - total
+    return offsets, contrast / n_lines
+
+
+@_jit
+def resample_loop(xs, ys, corner, half):
+    """Resample a closed loop (vertex ``M-1`` repeats vertex 0) so each of its halves, split at
+    vertex ``corner``, gets ``half`` points evenly spaced by arc length, from vertex 0 and from
+    vertex ``corner``.
+
+    Parameters
+    ----------
+    xs, ys : ndarray, shape (M,), float64
+    corner, half : int
+
+    Returns
+    -------
+    ndarray, shape (2 half, 2), float64
+        ``(x, y)`` points.
+    """
+    m = xs.size
+    s = np.empty(m)
+    s[0] = 0.0
+    for i in range(1, m):
+        s[i] = s[i - 1] + np.hypot(xs[i] - xs[i - 1], ys[i] - ys[i - 1])
+    split, total = s[corner], s[m - 1]
+    out = np.empty((2 * half, 2))
+    seg = 0
+    for p in range(2 * half):
+        f = (p % half) / half
+        t = f * split if p < half else split + f * (total - split)
+        # np.interp semantics: the last segment whose start is <= t (t never decreases).
+        while seg < m - 2 and s[seg + 1] <= t:
+            seg += 1
+        d = s[seg + 1] - s[seg]
+        if d > 0.0:
+            a = (t - s[seg]) / d
+            a = min(max(a, 0.0), 1.0)
+        else:
+            a = 0.0
+        if t >= s[m - 1]:
+            out[p, 0], out[p, 1] = xs[m - 1], ys[m - 1]
+        else:
+            out[p, 0] = xs[seg] + a * (xs[seg + 1] - xs[seg])
+            out[p, 1] = ys[seg] + a * (ys[seg + 1] - ys[seg])
+    return out
+
+
+@_jit
+def region_boxes(labels, n):
+    """Pixel count and inclusive bounding box of every label of a labelled image.
+
+    Parameters
+    ----------
+    labels : ndarray, shape (H, W), int32
+        0 = background, regions ``1 … n-1``.
+    n : int
+
+    Returns
+    -------
+    area : ndarray, shape (n,), int64
+    box : ndarray, shape (n, 4), int64
+        ``x0, y0, x1, y1`` per label (``x0 > x1`` for a label with no pixel).
+    """
+    h, w = labels.shape
+    area = np.zeros(n, np.int64)
+    box = np.empty((n, 4), np.int64)
+    box[:, 0] = w
+    box[:, 1] = h
+    box[:, 2] = -1
+    box[:, 3] = -1
+    for r in range(h):
+        for c in range(w):
+            lab = labels[r, c]
+            if lab == 0:
+                continue
+            area[lab] += 1
+            if c < box[lab, 0]:
+                box[lab, 0] = c
+            if c > box[lab, 2]:
+                box[lab, 2] = c
+            if r < box[lab, 1]:
+                box[lab, 1] = r
+            box[lab, 3] = r
+    return area, box
+
+
+@_jit
+def paint_labels(labels, keep, x0, y0, x1, y1, out):
+    """``out[r, c] = keep[labels[r, c]]`` inside the inclusive box ``x0 … x1, y0 … y1``."""
+    for r in range(y0, y1 + 1):
+        for c in range(x0, x1 + 1):
+            out[r, c] = keep[labels[r, c]]

@@ -1,0 +1,83 @@
+"""The compiled loops (host/kernels.py) against the plain NumPy/OpenCV computations they replace."""
+import cv2
+import numpy as np
+import pytest
+
+from lipcap.host import kernels
+from lipcap.host.contour import scan_columns
+from lipcap.host.regions import keep_lip_regions
+
+
+def _masks(seed: int, n: int = 30):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        m = rng.random((rng.integers(20, 90), rng.integers(20, 120))) > rng.uniform(0.5, 0.995)
+        yield cv2.dilate(m.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+
+
+def test_scan_columns_matches_argmax():
+    for m in _masks(0):
+        cols, top, bottom = kernels.scan_columns(m)
+        has = m.any(axis=0)
+        np.testing.assert_array_equal(cols, np.flatnonzero(has))
+        np.testing.assert_array_equal(top, m.argmax(axis=0)[has])
+        np.testing.assert_array_equal(bottom, m.shape[0] - 1 - m[::-1].argmax(axis=0)[has])
+    e = scan_columns(np.zeros((5, 5), bool))
+    assert e.x.size == 0
+
+
+@pytest.mark.parametrize("min_area,max_area", [(1, None), (12, None), (5, 60)])
+def test_regions_match_opencv_statistics(min_area, max_area):
+    for m in _masks(1):
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(m.view(np.uint8), connectivity=8)
+        areas = stats[1:, cv2.CC_STAT_AREA]
+        keep = areas >= min_area
+        if max_area is not None:
+            keep &= areas <= max_area
+        expected = np.isin(labels, np.flatnonzero(keep) + 1)
+        got = keep_lip_regions(m, min_area, max_area)
+        np.testing.assert_array_equal(got.mask, expected)
+        assert got.n_candidates == n - 1
+        assert got.areas == tuple(sorted(areas[keep].tolist(), reverse=True))
+        if keep.any():
+            ys, xs = np.nonzero(expected)
+            assert got.bbox == (xs.min(), ys.min(), xs.max(), ys.max())
+        else:
+            assert got.bbox is None
+
+
+def test_region_boxes_of_labels():
+    labels = np.array([[0, 1, 1, 0], [2, 0, 1, 0], [2, 2, 0, 3]], np.int32)
+    area, box = kernels.region_boxes(labels, 5)
+    np.testing.assert_array_equal(area, [0, 3, 3, 1, 0])
+    np.testing.assert_array_equal(box[1:4], [[1, 0, 2, 1], [0, 1, 1, 2], [3, 2, 3, 2]])
+    assert box[4, 0] > box[4, 2]  # a label with no pixel
+
+
+def test_resample_loop_matches_interp():
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        m = int(rng.integers(4, 40))
+        xs, ys = rng.normal(size=m) * 20, rng.normal(size=m) * 10
+        xs[-1], ys[-1] = xs[0], ys[0]
+        xs[m // 3] = xs[m // 3 - 1]  # a zero-length segment
+        ys[m // 3] = ys[m // 3 - 1]
+        corner, half = int(rng.integers(1, m - 1)), int(rng.integers(2, 60))
+        s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))])
+        frac = np.arange(half) / half
+        t = np.concatenate([frac * s[corner], s[corner] + frac * (s[-1] - s[corner])])
+        expected = np.stack([np.interp(t, s, xs), np.interp(t, s, ys)], axis=1)
+        np.testing.assert_allclose(kernels.resample_loop(xs, ys, corner, half), expected, atol=1e-9)
+
+
+def test_refine_lines_finds_a_sub_pixel_edge():
+    # Skin 40 above an edge at y = 10.3, lip 200 below; each pixel holds its share of lip.
+    coverage = np.clip(np.arange(30) + 0.5 - 10.3, 0.0, 1.0)
+    plane = np.repeat((40 + 160 * coverage)[:, None], 25, axis=1).astype(np.float32)
+    n = 25  # two runs of n columns (as the upper and lower edges are), here both on this edge
+    cols = np.tile(np.arange(n), 2)
+    off, contrast = kernels.refine_lines(plane, np.full(2 * n, 11), cols, np.ones(2 * n, np.int64),
+                                         np.ones(2 * n, bool), np.full(2 * n, 8), np.zeros(2 * n), n, 6,
+                                         (3, 4), (2, 3))
+    np.testing.assert_allclose(11 + off, 10.3, atol=1e-6)  # offsets are inward from the start pixel
+    assert contrast == pytest.approx(160.0, abs=1e-6)
