@@ -226,3 +226,99 @@ def paint_labels(labels, keep, x0, y0, x1, y1, out):
     for r in range(y0, y1 + 1):
         for c in range(x0, x1 + 1):
             out[r, c] = keep[labels[r, c]]
+
+
+@_jit
+def _model_edge(part_x, part_y, x):
+    """``y`` of a contour part (points in any order along x) at columns ``x``, by linear
+    interpolation over the points sorted by ``x`` (stable), ends held."""
+    order = np.argsort(part_x, kind="mergesort")
+    return np.interp(x, part_x[order], part_y[order])
+
+
+@_jit
+def fit_edges(x, top, bottom, left, right, mean, components, origin, corners, n_points, k, min_outlier_px,
+              iterations):
+    """The loop of :func:`lipcap.host.shape_fit.constrain_edges`: outline → project on the
+    model → reconstruct → columns whose edge lies beyond ``max(min_outlier_px, k × 1.4826 ×
+    MAD)`` of the reconstruction's take its edge; repeated until the same columns come out.
+
+    Parameters
+    ----------
+    x, top, bottom : ndarray, shape (C,), float64
+        Measured edges (input-frame pixels).
+    left, right : ndarray, shape (2,), float64
+        The mouth corners ``(x, y)``.
+    mean : ndarray, shape (2N,)
+    components : ndarray, shape (n, 2N)
+        Unit principal directions (the coefficients' scale cancels in project → reconstruct).
+    origin : ndarray, shape (2,)
+    corners : bool
+        ``"corners"`` normalisation (the reconstruction is placed on the contour's corner
+        midpoint) rather than ``"roi-centre"``.
+    n_points : int
+    k, min_outlier_px : float
+    iterations : int
+
+    Returns
+    -------
+    top, bottom : ndarray, shape (C,), float64
+        The edges with outlier columns replaced (the inputs themselves when none was).
+    replaced : int
+        Columns replaced (upper and lower counted apart).
+    """
+    c = x.size
+    half = n_points // 2
+    m = 2 * c + 3
+    xs = np.empty(m)
+    ys = np.empty(m)
+    measured = np.concatenate((top, bottom))
+    current = measured.copy()
+    replaced = np.zeros(2 * c, np.bool_)
+    predicted = np.empty(2 * c)
+    for _ in range(iterations):
+        # outline(): left corner, upper edge, right corner, lower edge back, left corner.
+        xs[0], ys[0] = left[0], left[1]
+        for i in range(c):
+            xs[1 + i], ys[1 + i] = x[i], current[i]
+            xs[c + 2 + i], ys[c + 2 + i] = x[c - 1 - i], current[2 * c - 1 - i]
+        xs[c + 1], ys[c + 1] = right[0], right[1]
+        xs[m - 1], ys[m - 1] = left[0], left[1]
+        contour = resample_loop(xs, ys, c + 1, half)
+        v = contour.reshape(-1).copy()
+        if corners:
+            mx, my = 0.5 * (contour[0, 0] + contour[half, 0]), 0.5 * (contour[0, 1] + contour[half, 1])
+        else:
+            mx, my = origin[0], origin[1]
+        v[0::2] -= mx
+        v[1::2] -= my
+        d = v - mean
+        recon = mean + components.T @ (components @ d)
+        rx = recon[0::2] + mx
+        ry = recon[1::2] + my
+        if corners:  # on the contour's own corner midpoint
+            rx -= 0.5 * (recon[0] + recon[2 * half])
+            ry -= 0.5 * (recon[1] + recon[2 * half + 1])
+        # The reconstruction's upper part (left corner → right corner) and lower part.
+        predicted[:c] = _model_edge(rx[: half + 1], ry[: half + 1], x)
+        lx = np.concatenate((rx[half:], rx[:1]))[::-1].copy()
+        ly = np.concatenate((ry[half:], ry[:1]))[::-1].copy()
+        predicted[c:] = _model_edge(lx, ly, x)
+        resid = measured - predicted
+        scale = 1.4826 * np.median(np.abs(resid - np.median(resid)))
+        limit = max(min_outlier_px, k * scale)
+        settled = True
+        count = 0
+        for i in range(2 * c):
+            now = abs(resid[i]) > limit
+            if now != replaced[i]:
+                settled = False
+            replaced[i] = now
+            count += now
+        if count == 0:
+            return top, bottom, 0
+        for i in range(2 * c):
+            current[i] = predicted[i] if replaced[i] else measured[i]
+        if settled:
+            break
+    return current[:c].copy(), current[c:].copy(), int(replaced.sum())

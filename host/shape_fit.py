@@ -33,7 +33,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .contour import LipEdges, outline
+from . import kernels
+from .contour import LipEdges
 from .shape_model import LipShapeModel
 
 
@@ -73,19 +74,6 @@ class ShapeFit:
         return self.replaced / self.columns if self.columns else 0.0
 
 
-def _model_edges(recon: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The reconstruction's upper and lower edge ``y`` at columns ``x`` (point 0 is the left
-    corner, ``N/2`` the right one)."""
-    n = recon.shape[0]
-    upper = recon[: n // 2 + 1]
-    lower = np.concatenate([recon[n // 2 :], recon[:1]])[::-1]  # left corner → right corner
-    out = []
-    for part in (upper, lower):
-        order = np.argsort(part[:, 0], kind="stable")
-        out.append(np.interp(x, part[order, 0], part[order, 1]))
-    return out[0], out[1]
-
-
 def constrain_edges(edges: LipEdges, model: LipShapeModel,
                     config: ShapeFitConfig = ShapeFitConfig()) -> ShapeFit:
     """Replace the edge columns the lip shape model cannot explain (see the module docstring).
@@ -101,28 +89,13 @@ def constrain_edges(edges: LipEdges, model: LipShapeModel,
     -------
     ShapeFit
     """
-    n = model.n_points
-    x = edges.x
-    measured = np.concatenate([edges.top, edges.bottom])
-    current = edges
-    replaced = np.zeros(measured.size, bool)
-    for _ in range(config.iterations):
-        contour = outline(current, n)
-        recon = model.reconstruct(model.project(contour))
-        if model.normalisation == "corners":
-            mid = 0.5 * (contour[0] + contour[n // 2])
-            recon = recon - 0.5 * (recon[0] + recon[n // 2]) + mid
-        top, bottom = _model_edges(recon, x)
-        predicted = np.concatenate([top, bottom])
-        resid = measured - predicted
-        scale = 1.4826 * float(np.median(np.abs(resid - np.median(resid))))
-        now = np.abs(resid) > max(config.min_outlier_px, config.k * scale)
-        settled = np.array_equal(now, replaced)
-        replaced = now
-        if not replaced.any():
-            return ShapeFit(edges, 0, int(measured.size))
-        fixed = np.where(replaced, predicted, measured)
-        current = replace(edges, top=fixed[: x.size], bottom=fixed[x.size :])
-        if settled:  # the same columns again: the fit will not move
-            break
-    return ShapeFit(current, int(replaced.sum()), int(measured.size))
+    top, bottom, replaced = kernels.fit_edges(
+        np.ascontiguousarray(edges.x, np.float64), np.ascontiguousarray(edges.top, np.float64),
+        np.ascontiguousarray(edges.bottom, np.float64), np.asarray(edges.left, np.float64),
+        np.asarray(edges.right, np.float64), model.mean, np.ascontiguousarray(model.components),
+        np.asarray(model.origin, np.float64), model.normalisation == "corners", model.n_points,
+        float(config.k), float(config.min_outlier_px), int(config.iterations))
+    columns = 2 * edges.x.size
+    if replaced == 0:
+        return ShapeFit(edges, 0, columns)
+    return ShapeFit(replace(edges, top=top, bottom=bottom), replaced, columns)
