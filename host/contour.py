@@ -93,18 +93,6 @@ def scan_columns(mask: np.ndarray, bbox: tuple[int, int, int, int] | None = None
     return ColumnEdges(cols + x0, top + y0, bottom + y0)
 
 
-def _abs_slope(edges: np.ndarray) -> np.ndarray:
-    """|d edge / d position| along the last axis: central differences inside,
-    one-sided at the ends (zeros for a single position)."""
-    e = edges.astype(np.float64)
-    s = np.zeros(e.shape)
-    if e.shape[-1] > 1:
-        s[..., 1:-1] = np.abs(e[..., 2:] - e[..., :-2]) * 0.5
-        s[..., 0] = np.abs(e[..., 1] - e[..., 0])
-        s[..., -1] = np.abs(e[..., -1] - e[..., -2])
-    return s
-
-
 def _refine_lines(proj: np.ndarray, start_row: np.ndarray, start_col: np.ndarray, inward: np.ndarray,
                   vertical: np.ndarray, half: np.ndarray, slope: np.ndarray, n_cols: int) -> tuple[np.ndarray, float]:
     """Sub-pixel edge offsets along many pixel lines of a projected image at once
@@ -281,22 +269,10 @@ def lip_edges(
         c = cols.x.size
         row_l, row_r = int(round(left[1])), int(round(right[1]))
         # Lines: every column from the top, every column from the bottom, the two corner rows.
-        start_row = np.concatenate([cols.top, cols.bottom, [row_l, row_r]]) - oy
-        start_col = np.concatenate([cols.x, cols.x, [cols.x[first], cols.x[last]]]) - ox
-        inward = np.ones(2 * c + 2, np.int64)
-        inward[c : 2 * c] = -1
-        inward[-1] = -1
-        vertical = np.ones(2 * c + 2, bool)
-        vertical[-2:] = False
-        thick = (cols.bottom - cols.top) // 2
-        corner_half = min(4, c // 2)
-        half = np.concatenate([thick, thick, [corner_half, corner_half]])
-        slope = np.zeros(2 * c + 2)
-        slope[: 2 * c] = _abs_slope(np.concatenate([cols.top, cols.bottom]).reshape(2, c)).ravel()
-        lines = (start_row, start_col, inward, vertical, half, slope, c)
+        lines = (*kernels.column_lines(cols.x, cols.top, cols.bottom, ox, oy, row_l, row_r, min(4, c // 2)), c)
         # Luma first (see _colour_projection for when colour is used instead).
         if plane is not None:
-            off, contrast = _refine_lines(np.ascontiguousarray(plane[oy:ey, ox:ex]), *lines)
+            off, contrast = _refine_lines(plane[oy:ey, ox:ex], *lines)
         else:
             off, contrast = _refine_lines(cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY), *lines)
         if contrast < _MIN_CONTRAST and plane is None:

@@ -322,3 +322,54 @@ def fit_edges(x, top, bottom, left, right, mean, components, origin, corners, n_
         if settled:
             break
     return current[:c].copy(), current[c:].copy(), int(replaced.sum())
+
+
+@_jit
+def column_lines(x, top, bottom, ox, oy, row_l, row_r, corner_half):
+    """The pixel lines :func:`refine_lines` refines for a column scan (plane offset ``ox, oy``):
+    every column from the top (inward +1), every column from the bottom (-1), then the two
+    corner rows (left corner inward +1 along the row, right corner -1).
+
+    Parameters
+    ----------
+    x, top, bottom : ndarray, shape (C,), int64
+        The column scan (image coordinates).
+    ox, oy : int
+        Offset of the plane the lines index.
+    row_l, row_r : int
+        Rows of the left and right corners (image coordinates).
+    corner_half : int
+        Deepest lip sample of the corner lines.
+
+    Returns
+    -------
+    start_row, start_col, inward, half : ndarray, shape (2C + 2,), int64
+    vertical : ndarray, shape (2C + 2,), bool
+    slope : ndarray, shape (2C + 2,), float64
+        |d edge / d column| (central differences, one-sided at the ends; 0 for the corners).
+    """
+    c = x.size
+    n = 2 * c + 2
+    start_row = np.empty(n, np.int64)
+    start_col = np.empty(n, np.int64)
+    inward = np.ones(n, np.int64)
+    half = np.empty(n, np.int64)
+    vertical = np.ones(n, np.bool_)
+    slope = np.zeros(n)
+    for i in range(c):
+        start_row[i], start_row[c + i] = top[i] - oy, bottom[i] - oy
+        start_col[i] = start_col[c + i] = x[i] - ox
+        inward[c + i] = -1
+        half[i] = half[c + i] = (bottom[i] - top[i]) // 2
+    for run, e in ((0, top), (1, bottom)):
+        if c > 1:
+            slope[run * c] = abs(e[1] - e[0])
+            slope[run * c + c - 1] = abs(e[c - 1] - e[c - 2])
+            for i in range(1, c - 1):
+                slope[run * c + i] = abs(e[i + 1] - e[i - 1]) * 0.5
+    start_row[n - 2], start_row[n - 1] = row_l - oy, row_r - oy
+    start_col[n - 2], start_col[n - 1] = x[0] - ox, x[c - 1] - ox
+    inward[n - 1] = -1
+    vertical[n - 2] = vertical[n - 1] = False
+    half[n - 2] = half[n - 1] = corner_half
+    return start_row, start_col, inward, vertical, half, slope
