@@ -373,3 +373,67 @@ def column_lines(x, top, bottom, ox, oy, row_l, row_r, corner_half):
     vertical[n - 2] = vertical[n - 1] = False
     half[n - 2] = half[n - 1] = corner_half
     return start_row, start_col, inward, vertical, half, slope
+
+
+@_jit
+def lookup_bgr(image, table, out):
+    """``out[r, c] = table[B | G << 8 | R << 16]`` of every pixel: a colour lookup table.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, 3), uint8
+        BGR pixels (a view of a larger frame is fine).
+    table : ndarray, shape (2**24,), uint8
+    out : ndarray, shape (H, W), uint8
+        Filled and returned.
+    """
+    h, w, _ = image.shape
+    for r in range(h):
+        for c in range(w):
+            out[r, c] = table[np.int64(image[r, c, 0]) | (np.int64(image[r, c, 1]) << 8)
+                              | (np.int64(image[r, c, 2]) << 16)]
+    return out
+
+
+@_jit
+def strided_medians(image, boxes):
+    """Per-channel medians of the pixels of strided boxes of an image, by counting.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, 3), uint8
+    boxes : ndarray, shape (P, 6), int64
+        ``row_start, row_stop, row_step, col_start, col_stop, col_step`` per box (Python slice
+        bounds, already clipped to the image; boxes must not overlap).
+
+    Returns
+    -------
+    medians : ndarray, shape (3,), float64
+        The mean of the two middle order statistics per channel (``np.median``).
+    n : int
+        Pixels counted (0: the medians are meaningless).
+    """
+    hist = np.zeros((3, 256), np.int64)
+    n = 0
+    for p in range(boxes.shape[0]):
+        for r in range(boxes[p, 0], boxes[p, 1], boxes[p, 2]):
+            for c in range(boxes[p, 3], boxes[p, 4], boxes[p, 5]):
+                for k in range(3):
+                    hist[k, image[r, c, k]] += 1
+                n += 1
+    out = np.zeros(3)
+    if n == 0:
+        return out, 0
+    lo_rank, hi_rank = (n - 1) // 2 + 1, n // 2 + 1  # 1-based ranks of the two middle values
+    for k in range(3):
+        acc = 0
+        lo = hi = -1
+        for v in range(256):
+            acc += hist[k, v]
+            if lo < 0 and acc >= lo_rank:
+                lo = v
+            if acc >= hi_rank:
+                hi = v
+                break
+        out[k] = 0.5 * (lo + hi)
+    return out, n

@@ -81,3 +81,26 @@ def test_refine_lines_finds_a_sub_pixel_edge():
                                          (3, 4), (2, 3))
     np.testing.assert_allclose(11 + off, 10.3, atol=1e-6)  # offsets are inward from the start pixel
     assert contrast == pytest.approx(160.0, abs=1e-6)
+
+
+def test_lookup_bgr_matches_take():
+    rng = np.random.default_rng(3)
+    table = rng.integers(0, 256, 1 << 24).astype(np.uint8)
+    frame = rng.integers(0, 256, (50, 70, 3)).astype(np.uint8)
+    view = frame[5:40, 7:60]  # a crop, not contiguous
+    code = (view[..., 0].astype(np.int64) | (view[..., 1].astype(np.int64) << 8)
+            | (view[..., 2].astype(np.int64) << 16))
+    out = kernels.lookup_bgr(view, table, np.empty(view.shape[:2], np.uint8))
+    np.testing.assert_array_equal(out, table[code])
+
+
+def test_strided_medians_match_numpy():
+    rng = np.random.default_rng(4)
+    img = rng.integers(0, 256, (60, 80, 3)).astype(np.uint8)
+    for boxes in ([(0, 60, 3, 0, 10, 3), (0, 60, 3, 70, 80, 3), (0, 8, 3, 10, 70, 3)],
+                  [(0, 60, 1, 0, 1, 1)], [(10, 11, 1, 5, 6, 1), (20, 21, 1, 5, 6, 1)]):
+        pix = np.concatenate([img[r0:r1:rs, c0:c1:cs].reshape(-1, 3) for r0, r1, rs, c0, c1, cs in boxes])
+        med, n = kernels.strided_medians(img, np.array(boxes, np.int64))
+        assert n == len(pix)
+        np.testing.assert_array_equal(med, np.median(pix, axis=0))
+    assert kernels.strided_medians(img, np.zeros((0, 6), np.int64))[1] == 0
