@@ -112,6 +112,7 @@ def extract_contour(
     roi: Roi | None = None,
     adjust=None,
     shape_model=None,
+    corners=None,
 ) -> Extraction:
     """Outer lip contour of one frame.
 
@@ -146,6 +147,10 @@ def extract_contour(
     shape_model : LipShapeModel, optional
         Edge columns this model cannot explain are replaced by its own
         (:mod:`lipcap.host.shape_fit`); its N must equal ``n_points``.
+    corners : callable, optional
+        ``corners(crop, mask, edges) -> LipEdges`` applied to the column scan's edges (ROI
+        coordinates) before the shape fit: the mouth corners found in the image rather than
+        where the mask ends (:func:`lipcap.host.corners.corner_step`).
 
     Returns
     -------
@@ -180,6 +185,8 @@ def extract_contour(
         if timings is not None:
             timings["contour"] = time.perf_counter() - t2
         return Extraction(False, None, regions.mask, roi)
+    if corners is not None:
+        edges = corners(crop, regions.mask, edges)
     # Input-frame coordinates from here on: the shape model's.
     edges = replace(edges, x=edges.x + roi.x, top=edges.top + roi.y, bottom=edges.bottom + roi.y,
                     left=edges.left + (roi.x, roi.y), right=edges.right + (roi.x, roi.y))
@@ -220,11 +227,13 @@ class Extractor:
         around the previous frame's lips (:class:`~lipcap.host.lighting.LocalLightingAdapter`).
     shape_model : LipShapeModel, optional
         Constrain each contour by this lip shape model (:mod:`lipcap.host.shape_fit`).
+    corners : callable, optional
+        A post-step on each frame's column-scan edges (see :func:`extract_contour`).
     """
 
     def __init__(self, calib: LipCalibration, n_points: int = 200, subpixel: bool = True,
                  adapt_lighting: bool = True, lighting_tau_s: float = 0.1, local_lighting: bool = False,
-                 shape_model=None) -> None:
+                 shape_model=None, corners=None) -> None:
         if n_points < 4 or n_points % 2:
             raise InputArrayError(f"n_points must be an even number >= 4, got {n_points}")
         if shape_model is not None and shape_model.n_points != n_points:
@@ -232,6 +241,7 @@ class Extractor:
                                   f"the extractor makes {n_points}")
         self.calib = calib
         self.shape_model = shape_model
+        self.corners = corners
         self.n_points = n_points
         self.subpixel = subpixel
         self._lut = (ProbabilityLUT(calib.classifier) if calib.classifier is not None
@@ -257,6 +267,7 @@ class Extractor:
                                   "recalibrate for this camera size")
         res = extract_contour(image, self.calib, self.n_points, self.subpixel, roi_applied,
                               masker=self._lut, timings=timings, roi=roi, shape_model=self.shape_model,
+                              corners=self.corners,
                               adjust=None if lighting is None else (lambda crop: lighting(crop, t, self._lips)))
         if lighting is None:
             return res
