@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 from lipcap.errors import InputArrayError
@@ -72,59 +73,136 @@ class Corner:
     depth: float
 
 
-def _walk(luma: np.ndarray, edges: LipEdges, side: int, ox: int, oy: int):
-    """The valley's row per column from START_INSIDE inside the mask's end on ``side`` (-1 left,
-    +1 right) to MAX_REACH beyond it; ``luma`` is a window at offset ``(ox, oy)``."""
-    x = edges.x
+# cache=True: compiled once per machine (under __pycache__); later processes load it in milliseconds.
+_jit = numba.njit(cache=True, nogil=True, boundscheck=False)
+
+
+@_jit
+def _walk(luma, x, top, bottom, side, start_inside, max_reach):
+    """The valley's row per column from ``start_inside`` of the width inside the mask's end on
+    ``side`` (-1 left, +1 right) to ``max_reach`` beyond it. ``luma`` (h, w) float32 and the
+    edges share one coordinate frame. Returns ``(cols, rows, vals, end)``; empty arrays when the
+    start lies outside the window."""
     c = x.size
-    width = float(x[-1] - x[0])
-    inside = min(max(3, int(round(START_INSIDE * width))), c)
-    reach = max(4, int(round(MAX_REACH * width)))
-    idx = np.arange(inside) if side < 0 else np.arange(c - 1, c - 1 - inside, -1)
     h, w = luma.shape
+    width = x[c - 1] - x[0]
+    inside = min(max(3, int(round(start_inside * width))), c)
+    reach = max(4, int(round(max_reach * width)))
     # Rows the valley may start in: between the end columns' upper and lower edges (the end
-    # column itself may hold one lip only, the other lip ending a few columns further in).
-    lo = max(int(np.floor(edges.top[idx].min())) - oy, 0)
-    hi = min(int(np.ceil(edges.bottom[idx].max())) - oy, h - 1)
-    col = int(x[idx[-1]]) - ox
-    end = int(x[idx[0]]) - ox
-    if not (0 <= col < w) or hi < lo:
-        return None
-    y = lo + int(np.argmin(luma[lo : hi + 1, col]))
+    # column itself may hold one lip only, the other ending a few columns further in).
+    lo, hi = 1 << 30, -(1 << 30)
+    for k in range(inside):
+        i = k if side < 0 else c - 1 - k
+        lo = min(lo, int(np.floor(top[i])))
+        hi = max(hi, int(np.ceil(bottom[i])))
+    lo, hi = max(lo, 0), min(hi, h - 1)
+    i_in = inside - 1 if side < 0 else c - inside
+    col = int(x[i_in])
+    end = int(x[0]) if side < 0 else int(x[c - 1])
     n = abs(end - col) + reach + 1
-    cols = col + side * np.arange(n)
-    cols = cols[(cols >= 0) & (cols < w)]
-    rows = np.empty(cols.size, np.int64)
-    vals = np.empty(cols.size)
-    for k, cx in enumerate(cols):
+    cols = np.empty(n, np.int64)
+    rows = np.empty(n, np.int64)
+    vals = np.empty(n, np.float64)
+    if col < 0 or col >= w or hi < lo:
+        return cols[:0], rows[:0], vals[:0], end
+    y = lo
+    for r in range(lo, hi + 1):
+        if luma[r, col] < luma[y, col]:
+            y = r
+    m = 0
+    for k in range(n):
+        cx = col + side * k
+        if cx < 0 or cx >= w:
+            break
         # The valley moves at most one row per column (corners rise or fall gently).
-        a, b = max(y - 1, 0), min(y + 1, h - 1)
-        y = a + int(np.argmin(luma[a : b + 1, cx]))
-        rows[k], vals[k] = y, luma[y, cx]
-    return cols, rows, vals, end
+        best = y
+        for r in range(max(y - 1, 0), min(y + 1, h - 1) + 1):
+            if luma[r, cx] < luma[best, cx]:
+                best = r
+        y = best
+        cols[m], rows[m], vals[m] = cx, y, luma[y, cx]
+        m += 1
+    return cols[:m], rows[:m], vals[:m], end
 
 
-def _fade(cols: np.ndarray, rows: np.ndarray, vals: np.ndarray):
-    """Where the valley's luma first rises past half-way to the skin beyond its darkest point:
-    ``(x, y, depth)`` (sub-pixel by linear interpolation), or None when it never does or is
-    too shallow. The skin's level is the brightest the line gets beyond the darkest point
-    (3-column medians: one bright pixel is not skin); the walk may end early at the border."""
-    k = int(np.argmin(vals))
-    beyond = vals[k:]
-    if beyond.size < 3:
-        return None
-    skin = float(np.max(np.median(np.lib.stride_tricks.sliding_window_view(beyond, 3), axis=1)))
-    depth = skin - float(vals[k])
-    if depth < MIN_DEPTH:
-        return None
-    level = skin - HALF * depth
+@_jit
+def _fade(cols, rows, vals, half, min_depth):
+    """Where the valley's luma first rises past ``half`` of the way to the skin beyond its
+    darkest point: ``(found, x, y, depth)``, sub-pixel by linear interpolation; not found when it
+    never does or is shallower than ``min_depth``. The skin's level is the brightest the line
+    gets beyond the darkest point (3-column medians: one bright pixel is not skin); the walk
+    may end early at the window's border."""
+    n = vals.size
+    if n < 3:
+        return False, 0.0, 0.0, 0.0
+    k = 0
+    for i in range(n):
+        if vals[i] < vals[k]:
+            k = i
+    if n - k < 3:
+        return False, 0.0, 0.0, 0.0
+    skin = -1.0
+    for i in range(k + 1, n - 1):
+        a, b, c = vals[i - 1], vals[i], vals[i + 1]
+        med = max(min(a, b), min(max(a, b), c))
+        skin = max(skin, med)
+    depth = skin - vals[k]
+    if depth < min_depth:
+        return False, 0.0, 0.0, depth
+    level = skin - half * depth
     j = k
-    while j + 1 < vals.size and vals[j + 1] < level:
+    while j + 1 < n and vals[j + 1] < level:
         j += 1
-    if j + 1 >= vals.size:
-        return None
+    if j + 1 >= n:
+        return False, 0.0, 0.0, depth
     t = (level - vals[j]) / max(vals[j + 1] - vals[j], 1e-6)
-    return cols[j] + t * (cols[j + 1] - cols[j]), rows[j] + t * (rows[j + 1] - rows[j]), depth
+    return True, cols[j] + t * (cols[j + 1] - cols[j]), rows[j] + t * (rows[j + 1] - rows[j]), depth
+
+
+@_jit
+def _retaper(x, top, bottom, cols, rows, cx, cy, side, power):
+    """``(x, top, bottom)`` with the end columns on ``side`` that do not straddle the valley
+    (``rows`` at ``cols``) or lie at or beyond the corner ``(cx, cy)`` dropped, and the edges
+    tapered from the last column that does onto the corner (offset from the corner row
+    ∝ distance**power); empty when no column does."""
+    c = x.size
+    keep = -1
+    for k in range(c):
+        i = k if side < 0 else c - 1 - k
+        if (x[i] - cx) * side > -1.0:
+            continue
+        xi = int(x[i])
+        one_lip = False
+        for j in range(cols.size):
+            if cols[j] == xi:
+                v = rows[j]
+                one_lip = not (top[i] < v - 1.0 and bottom[i] > v + 1.0)
+                break
+        if one_lip:
+            continue
+        keep = i
+        break
+    if keep < 0:
+        e = np.empty(0)
+        return e, e, e
+    span = abs(cx - x[keep])
+    nf = 0
+    while abs(cx - (x[keep] + side * (nf + 1))) > 0.25 and (x[keep] + side * (nf + 1) - cx) * side < 0:
+        nf += 1
+    nk = keep + 1 if side > 0 else c - keep
+    ox, ot, ob = np.empty(nk + nf), np.empty(nk + nf), np.empty(nk + nf)
+    base = 0 if side > 0 else nf
+    first = 0 if side > 0 else keep
+    for k in range(nk):
+        ox[base + k], ot[base + k], ob[base + k] = x[first + k], top[first + k], bottom[first + k]
+    for k in range(nf):
+        xf = x[keep] + side * (k + 1)
+        u = (abs(xf - cx) / span) ** power
+        idx = nk + k if side > 0 else nf - 1 - k
+        ox[idx] = xf
+        ot[idx] = cy + (top[keep] - cy) * u
+        ob[idx] = cy + (bottom[keep] - cy) * u
+    return ox, ot, ob
 
 
 def find_corners(image: np.ndarray, edges: LipEdges) -> tuple[Corner | None, Corner | None]:
@@ -154,46 +232,13 @@ def find_corners(image: np.ndarray, edges: LipEdges) -> tuple[Corner | None, Cor
     ex, ey = min(int(edges.x[-1]) + reach + 1, w), min(int(np.ceil(edges.bottom.max())) + 3, h)
     luma = cv2.GaussianBlur(cv2.cvtColor(np.ascontiguousarray(image[oy:ey, ox:ex]), cv2.COLOR_BGR2GRAY)
                             .astype(np.float32), (0, 0), 0.8)
+    x, top, bottom = edges.x - ox, edges.top - oy, edges.bottom - oy
     out = []
     for side in (-1, 1):
-        walk = _walk(luma, edges, side, ox, oy)
-        fade = None if walk is None else _fade(*walk[:3])
-        if fade is None:
-            out.append(None)
-            continue
-        cols, rows = walk[0] + ox, walk[1] + oy
-        out.append(Corner(float(fade[0] + ox), float(fade[1] + oy), cols, rows, float(fade[2])))
+        cols, rows, vals, _ = _walk(luma, x, top, bottom, side, START_INSIDE, MAX_REACH)
+        found, cx, cy, depth = _fade(cols, rows, vals, HALF, MIN_DEPTH)
+        out.append(Corner(float(cx + ox), float(cy + oy), cols + ox, rows + oy, float(depth)) if found else None)
     return out[0], out[1]
-
-
-def _retaper(edges: LipEdges, corner: Corner, side: int):
-    """``(x, top, bottom)`` with the end columns on ``side`` that do not straddle the valley
-    dropped and the edges tapered from the last one that does onto ``corner``; None if no
-    column does."""
-    x, top, bottom = edges.x, edges.top, edges.bottom
-    valley = dict(zip(corner.columns.tolist(), corner.rows.tolist()))
-    order = range(x.size) if side < 0 else range(x.size - 1, -1, -1)
-    keep = None
-    for i in order:
-        if (x[i] - corner.x) * side > -1.0:  # at or beyond the corner
-            continue
-        v = valley.get(int(x[i]))
-        if v is not None and not (top[i] < v - 1.0 and bottom[i] > v + 1.0):  # one lip only
-            continue
-        keep = i
-        break
-    if keep is None:
-        return None
-    kept = slice(keep, None) if side < 0 else slice(0, keep + 1)
-    fill = x[keep] + side * np.arange(1, int(np.ceil(abs(corner.x - x[keep]))))
-    fill = fill[(fill - corner.x) * side < -0.25]
-    u = (np.abs(fill - corner.x) / abs(x[keep] - corner.x)) ** TAPER_POWER
-    ft = corner.y + (top[keep] - corner.y) * u
-    fb = corner.y + (bottom[keep] - corner.y) * u
-    if side < 0:
-        return (np.concatenate([fill[::-1], x[kept]]), np.concatenate([ft[::-1], top[kept]]),
-                np.concatenate([fb[::-1], bottom[kept]]))
-    return (np.concatenate([x[kept], fill]), np.concatenate([top[kept], ft]), np.concatenate([bottom[kept], fb]))
 
 
 def corner_step(image: np.ndarray, mask: np.ndarray, edges: LipEdges) -> LipEdges:
@@ -226,10 +271,10 @@ def corner_step(image: np.ndarray, mask: np.ndarray, edges: LipEdges) -> LipEdge
         # (the commissure): the mask's corner, in lip pixels, is the better one there.
         if corner is None or (corner.x - end[0]) * side < 0:
             continue
-        cut = _retaper(edges, corner, side)
-        if cut is None or cut[0].size < 2:
+        x, top, bottom = _retaper(edges.x, edges.top, edges.bottom, corner.columns, corner.rows,
+                                  corner.x, corner.y, side, TAPER_POWER)
+        if x.size < 2:
             continue
-        x, top, bottom = cut
         point = np.array([corner.x, corner.y])
         edges = LipEdges(x, top, bottom, point if side < 0 else edges.left, point if side > 0 else edges.right)
     return edges
