@@ -253,7 +253,11 @@ CELL_MIN_SHARE = 0.3
 LOCAL_DEADBAND = 14.0
 #: Pixels around the previous frame's mouth left out of the skin samples.
 MOUTH_GUARD_PX = 6
-LOCAL_MODELS = ("mix", "gain", "offset")
+LOCAL_MODELS = ("band", "offset", "gain", "mix")
+#: The "band" model's light colour is averaged over the frames that showed it (time constant, s),
+#: and forgotten after this long without a band.
+BAND_COLOUR_TAU_S = 1.0
+BAND_MEMORY_S = 30.0
 
 
 def quad_basis(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -311,11 +315,11 @@ def fill_cells(values: np.ndarray) -> np.ndarray:
 
     Parameters
     ----------
-    values : ndarray, shape (cy, cx, 3), float32, NaN where unmeasured
+    values : ndarray, shape (cy, cx, k), float32, NaN where unmeasured (k channels, 1 … 4)
 
     Returns
     -------
-    ndarray, shape (cy, cx, 3), float32 (measured cells unchanged)
+    ndarray, shape (cy, cx, k), float32 (measured cells unchanged)
     """
     known = np.isfinite(values[..., 0])
     if known.all() or not known.any():
@@ -324,12 +328,106 @@ def fill_cells(values: np.ndarray) -> np.ndarray:
     num = np.where(known[..., None], values, 0).astype(np.float32)
     den = known.astype(np.float32)
     for sigma in (1.0, 2.0, 4.0, 8.0):
-        n = cv2.GaussianBlur(num, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+        n = cv2.GaussianBlur(num, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE).reshape(num.shape)
         d = cv2.GaussianBlur(den, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
         hole = ~np.isfinite(out[..., 0]) & (d > 1e-3)
         out[hole] = n[hole] / d[hole][:, None]
         if np.isfinite(out[..., 0]).all():
             break
+    return out
+
+
+def harmonic_fill(values: np.ndarray) -> np.ndarray:
+    """NaN cells filled by the smoothest surface through the measured ones (a membrane: each
+    filled cell the mean of its 4 neighbours, solved exactly).
+
+    Unlike a widening blur, a hole is filled from its nearest measured cells, so a mouth, wider
+    than it is tall, takes the light of the skin above and below it rather than beside it, and
+    light that varies linearly across the hole is filled exactly.
+
+    Parameters
+    ----------
+    values : ndarray, shape (cy, cx), float, NaN where unmeasured
+
+    Returns
+    -------
+    ndarray, shape (cy, cx), float32 (measured cells unchanged; all NaN stays NaN)
+    """
+    out = np.array(values, np.float32)
+    hole = ~np.isfinite(out)
+    n = int(hole.sum())
+    if n == 0 or n == out.size:
+        return out
+    cy, cx = out.shape
+    index = np.full((cy, cx), -1, np.int64)
+    index[hole] = np.arange(n)
+    ys, xs = np.nonzero(hole)
+    A = np.zeros((n, n))
+    b = np.zeros(n)
+    for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        ny, nx = ys + dy, xs + dx
+        inside = (ny >= 0) & (ny < cy) & (nx >= 0) & (nx < cx)
+        rows, ny, nx = np.nonzero(inside)[0], ny[inside], nx[inside]
+        A[rows, rows] += 1.0  # a cell at the grid's edge averages the neighbours it has
+        j = index[ny, nx]
+        unknown = j >= 0
+        A[rows[unknown], j[unknown]] -= 1.0
+        np.add.at(b, rows[~unknown], out[ny[~unknown], nx[~unknown]])
+    # Every connected hole borders a measured cell (the grid is connected and not all hole), so A
+    # is irreducibly diagonally dominant: non-singular.
+    out[hole] = np.linalg.solve(A, b)
+    return out
+
+
+def straight_light_fill(values: np.ndarray, cell: int = CELL_PX) -> np.ndarray:
+    """NaN cells filled on the assumption that the light's edges are straight across the hole.
+
+    A projector band (or a shadow's edge) is constant along its own direction, which the measured
+    cells show: the dominant direction of the field's gradient (the structure tensor of its
+    differences between measured neighbours) is across the band. The field's profile across it
+    (means of the measured cells in bins of half a cell along that direction) gives each hole cell
+    its value, and what the profile does not explain at the measured cells (light that is not a
+    straight band) is filled in by :func:`harmonic_fill` and added. Without a clear direction the
+    hole is filled by :func:`harmonic_fill` alone.
+
+    Parameters
+    ----------
+    values : ndarray, shape (cy, cx), float, NaN where unmeasured
+    cell : int
+        Cell side, pixels (the cells' spacing in x and y).
+
+    Returns
+    -------
+    ndarray, shape (cy, cx), float32 (measured cells unchanged)
+    """
+    out = np.array(values, np.float32)
+    known = np.isfinite(out)
+    if known.all() or not known.any():
+        return out
+    gx = np.diff(out, axis=1)  # NaN where a neighbour is unmeasured
+    gy = np.diff(out, axis=0)
+    gx = 0.5 * (gx[1:] + gx[:-1])  # both on the cell corners
+    gy = 0.5 * (gy[:, 1:] + gy[:, :-1])
+    ok = np.isfinite(gx) & np.isfinite(gy)
+    gx, gy = gx[ok], gy[ok]
+    jxx, jxy, jyy = float(gx @ gx), float(gx @ gy), float(gy @ gy)
+    # Coherence of the gradient's direction, 0 (none: flat or isotropic) … 1 (one direction).
+    tr = jxx + jyy
+    coherence = math.hypot(jxx - jyy, 2 * jxy) / tr if tr > 1e-6 else 0.0
+    if coherence < 0.5:
+        return harmonic_fill(out)
+    a = 0.5 * math.atan2(2 * jxy, jxx - jyy)  # the gradient's direction: across the band
+    cy, cx = out.shape
+    u = (np.arange(cx) * cell)[None, :] * math.cos(a) + (np.arange(cy) * cell)[:, None] * math.sin(a)
+    b = np.floor((u - u.min()) / (0.5 * cell)).astype(np.int64)
+    count = np.bincount(b[known], minlength=b.max() + 1)
+    total = np.bincount(b[known], weights=out[known], minlength=b.max() + 1)
+    seen = count > 0
+    centres = np.bincount(b[known], weights=u[known], minlength=b.max() + 1)[seen] / count[seen]
+    profile = np.interp(u, centres, total[seen] / count[seen]).astype(np.float32)
+    rest = np.where(known, out - profile, np.nan)
+    filled = profile + harmonic_fill(rest)
+    out[~known] = filled[~known]
     return out
 
 
@@ -383,6 +481,107 @@ def mix_correction(d: np.ndarray, skin: np.ndarray, model: str = "mix",
     return np.repeat(g[..., None], 3, axis=-1), -(w[..., None] * skin + d) * g[..., None], w
 
 
+def edge_of_cube(anchor: np.ndarray, colour: np.ndarray, margin: float = 8.0) -> np.ndarray:
+    """The point where the ray from ``anchor`` through ``colour`` (both (3,), levels) leaves the
+    displayable cube [0, 255]³: the light's colour when its mix is the weakest that explains the
+    change.
+
+    A channel already within ``margin`` of the face it heads for (skin clipped at 255 in red
+    under bright light), or that the ray hardly moves along (under a tenth of its length), says
+    nothing about where the light's colour lies and is not used; with no channel left,
+    ``colour`` is returned as it is.
+    """
+    v = colour - anchor
+    norm = float(np.linalg.norm(v))
+    if norm < 1e-9:
+        return colour.copy()
+    t = np.inf
+    for k in range(3):
+        if v[k] > 0.1 * norm and anchor[k] < 255.0 - margin:
+            t = min(t, (255.0 - anchor[k]) / v[k])
+        elif v[k] < -0.1 * norm and anchor[k] > margin:
+            t = min(t, -anchor[k] / v[k])
+    return colour.copy() if not math.isfinite(t) else anchor + t * v
+
+
+def fit_band_light(m: np.ndarray, s: np.ndarray, colour: Optional[np.ndarray] = None,
+                   gains: Optional[np.ndarray] = None, iterations: int = 4, w_max: float = 0.95
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One colour of light mixed into the frame by a weight that varies from cell to cell.
+
+    The model of a projector band over a uniform light change: ``m_i = (1 - w_i)·g⊙s_i + w_i·C``
+    for each cell ``i``, with the light's colour ``C`` and the uniform per-channel gains ``g``
+    the frame's (6 unknowns) and a weight ``w_i`` per cell: 3 equations per cell, fitted by
+    alternating least squares (``w`` by projecting each cell's change onto ``C - g⊙s_i``; ``C``
+    and ``g`` per channel given ``w``). Skin alone cannot tell a strong mix towards a pale colour
+    from a weaker one towards a deeper colour on the same line; ``C`` is put where that line
+    leaves the displayable cube (:func:`edge_of_cube`): the weakest mix that explains the change,
+    exact for light with a channel at full scale (saturated or white light), and never more than
+    the true mix, so the inverse never stretches the lips' contrast beyond the original.
+
+    Parameters
+    ----------
+    m : ndarray, shape (n, 3)
+        Measured skin colour per cell (B, G, R levels).
+    s : ndarray, shape (n, 3)
+        The calibration's skin colour in the same cells.
+    colour : ndarray, shape (3,), optional
+        The light's colour to start from (the previous frames'); else found from the change.
+    gains : ndarray, shape (3,), optional
+        Uniform gains to start from; else the median ratio ``m / s``.
+    iterations : int
+    w_max : float
+        Largest weight fitted.
+
+    Returns
+    -------
+    g : ndarray, shape (3,)
+    C : ndarray, shape (3,)
+    w : ndarray, shape (n,), in [0, w_max]
+    """
+    m = np.asarray(m, np.float64)
+    s = np.asarray(s, np.float64)
+    ratio = m / np.maximum(s, 1.0)
+    g = _column_medians(ratio) if gains is None else np.asarray(gains, np.float64)
+    if colour is None:
+        # The direction of the change of the most changed cells gives the colour's line.
+        r = m - g * s
+        big = np.linalg.norm(r, axis=1)
+        top = big >= np.percentile(big, 75)
+        C = edge_of_cube(g * s.mean(axis=0), g * s.mean(axis=0) + r[top].mean(axis=0))
+    else:
+        C = np.asarray(colour, np.float64)
+    for _ in range(iterations):
+        w = band_weights(m, s, g, C, w_max)
+        # The uniform gains from the less lit half of the cells alone (their median ratio): fitted
+        # jointly with the band, a darker light everywhere and a stronger mix trade off.
+        g = _column_medians(ratio[w <= np.partition(w, len(w) // 2)[len(w) // 2]])
+        # Given w and g, per channel k: m_ik - (1 - w_i)·g_k·s_ik = w_i·C_k.
+        ww = float(w @ w)
+        if ww < 1e-4:  # hardly any light mixed in: the gains alone
+            break
+        C = edge_of_cube(g * s.mean(axis=0), w @ (m - (1.0 - w)[:, None] * (g * s)) / ww)
+    return g, C, band_weights(m, s, g, C, w_max)
+
+
+def _column_medians(x: np.ndarray) -> np.ndarray:
+    """Per-column (upper) median of an (n, k) array, n >= 1 (np.median's checks cost more here)."""
+    return np.partition(x, len(x) // 2, axis=0)[len(x) // 2]
+
+
+def band_weights(m: np.ndarray, s: np.ndarray, g: np.ndarray, C: np.ndarray, w_max: float = 0.95) -> np.ndarray:
+    """Least-squares weights ``w_i`` (n,) of ``m_i = (1 - w_i)·g⊙s_i + w_i·C`` for given ``g``, ``C``
+    (see :func:`fit_band_light`; ``m``, ``s`` (n, 3)), clipped to [0, ``w_max``]."""
+    gs = g * s
+    v = C - gs
+    return np.clip(np.einsum("ij,ij->i", m - gs, v) / np.maximum(np.einsum("ij,ij->i", v, v), 1e-6), 0.0, w_max)
+
+
+def band_misfit(m: np.ndarray, s: np.ndarray, g: np.ndarray, C: np.ndarray, w: np.ndarray) -> float:
+    """Sum over cells and channels of the squared misfit of ``m ≈ (1 - w)·g⊙s + w·C`` (levels²)."""
+    return float(np.sum((m - (1.0 - w)[:, None] * (g * s) - w[:, None] * C) ** 2))
+
+
 @dataclass(frozen=True)
 class LocalFit:
     """What the local correction found on one frame (for the extraction's flags and statistics).
@@ -428,7 +627,7 @@ class LocalLightingAdapter:
         Levels of skin change below which the crop is left to the global gains.
     """
 
-    def __init__(self, reference: LightingReference, model: str = "offset", time_constant_s: float = 0.0,
+    def __init__(self, reference: LightingReference, model: str = "band", time_constant_s: float = 0.0,
                  deadband: float = LOCAL_DEADBAND) -> None:
         if model not in LOCAL_MODELS:
             raise ValueError(f"model must be one of {LOCAL_MODELS}, got {model!r}")
@@ -442,10 +641,13 @@ class LocalLightingAdapter:
         self._shape: Optional[tuple[int, int]] = None
         self._d: Optional[np.ndarray] = None
         self._t: Optional[float] = None
+        self.colour_time_constant_s = BAND_COLOUR_TAU_S
+        self._colour: Optional[tuple[np.ndarray, float]] = None  # the "band" model's colour, weighted sums
+        self._g: Optional[np.ndarray] = None
         self.fit = LocalFit()
 
     def reset(self) -> None:
-        self._d = self._t = None
+        self._d = self._t = self._colour = self._g = None
         self.fit = LocalFit()
 
     def _setup(self, shape: tuple[int, int]) -> None:
@@ -532,6 +734,8 @@ class LocalLightingAdapter:
             self.fit = LocalFit(peak=spread)
             self._d = None  # the smoothing restarts when the light next varies
             return crop
+        if self.model == "band":
+            return self._band(crop, d, seen, spread, t)
         d = fill_cells(d + self._skin) - self._skin  # cells of the mouth from the skin around them
         if self._d is not None and t is not None and self._t is not None and t > self._t and self.tau > 0:
             d = self._d + (1.0 - math.exp(-(t - self._t) / self.tau)) * (d - self._d)
@@ -549,6 +753,55 @@ class LocalLightingAdapter:
                          or (ref.local_residual_max > 0 and residual > ref.local_residual_max))
         self.fit = LocalFit(True, bool(uncorrectable), spread, max_mix, residual)
         return apply_field(crop, G, B)
+
+    def _band(self, crop: np.ndarray, d: np.ndarray, seen: np.ndarray, spread: float,
+              t: Optional[float]) -> np.ndarray:
+        """The "band" model: one colour of light for the frame, mixed in by a weight per cell
+        (:func:`fit_band_light` on the measured cells), undone exactly, ``(out - w·C) / (1 - w)``:
+        the crop under the frame's uniform light, which the global gains then take back."""
+        known = np.isfinite(d[..., 0])
+        s = self._skin[known].astype(np.float64)
+        m = d[known] + s
+        # The colour is the light's, not the frame's: averaged over the frames in which the band
+        # was seen, each by how much it tells (sum of w² |C - g·s|²: hardly at all at the ROI's edge).
+        state = self._colour
+        recent = state is not None and t is not None and self._t is not None and 0 < t - self._t < BAND_MEMORY_S
+        g, C, w = fit_band_light(m, s)
+        if recent:  # from the colour seen before too: the better fit of the two
+            fit = fit_band_light(m, s, state[0] / state[1], self._g)
+            if band_misfit(m, s, *fit) < band_misfit(m, s, g, C, w):
+                g, C, w = fit
+        info = float(np.sum(w * w * np.sum((C - g * s) ** 2, axis=1)))
+        if recent and self.colour_time_constant_s > 0:
+            keep = math.exp(-(t - self._t) / self.colour_time_constant_s)
+            num, den = keep * state[0] + info * C, keep * state[1] + info
+            if den > 0:
+                C = num / den
+                w = band_weights(m, s, g, C)
+            self._colour = (num, den)
+        else:
+            self._colour = (info * C, info) if info > 0 else None
+        self._g, self._t = g, t
+        cy, cx = self._cells
+        wf = np.full((cy, cx, 1), np.nan, np.float32)
+        wf[known, 0] = w
+        wf = straight_light_fill(wf[..., 0])  # the mouth's cells from the skin around them
+        self.weights = wf
+        # Strength judged on the 3x3 average of measured cells (one cell with teeth taken for skin
+        # must not decide it).
+        kn = known.astype(np.float32)
+        wm = cv2.blur(np.where(known, wf, 0), (3, 3), borderType=cv2.BORDER_REPLICATE)
+        wm = wm / np.maximum(cv2.blur(kn, (3, 3), borderType=cv2.BORDER_REPLICATE), 1e-6)
+        max_mix = float(wm[seen].max())
+        Cf = np.asarray(C, np.float32)
+        field = (1.0 - wf)[..., None] * (np.asarray(g, np.float32) * self._skin) + wf[..., None] * Cf
+        residual = self.residual(field - self._skin)
+        ref = self.reference
+        uncorrectable = ((ref.local_mix_max > 0 and max_mix > ref.local_mix_max)
+                         or max_mix > 1.0 - 1.0 / ref.gain_max  # the inverse's gain 1/(1-w)
+                         or (ref.local_residual_max > 0 and residual > ref.local_residual_max))
+        self.fit = LocalFit(True, bool(uncorrectable), spread, max_mix, residual)
+        return unmix(crop, wf, Cf)
 
 
 def reference_skin(reference: LightingReference, shape: tuple[int, int]) -> np.ndarray:
@@ -586,6 +839,44 @@ def apply_field(crop: np.ndarray, G: np.ndarray | None, B: np.ndarray, cell: int
     return cv2.add(out, b, dtype=cv2.CV_8U)
 
 
+def unmix(crop: np.ndarray, w: np.ndarray, colour: np.ndarray, cell: int = CELL_PX) -> np.ndarray:
+    """``(crop - w·colour) / (1 - w)``: the inverse of mixing each pixel towards ``colour`` by ``w``,
+    with the per-cell weights interpolated bilinearly between cell centres.
+
+    Parameters
+    ----------
+    crop : ndarray, shape (h, w, 3), uint8 BGR
+    w : ndarray, shape (ceil(h/cell), ceil(w/cell)), float, in [0, 1)
+        Weight at each cell's centre.
+    colour : ndarray, shape (3,)
+        B, G, R of the light.
+
+    Returns
+    -------
+    ndarray, shape (h, w, 3), uint8 (rounded, clipped; pixels more than a cell from any cell with a
+    weight above 0.002 are copied unchanged)
+    """
+    h, wd = crop.shape[:2]
+    lit = w > 0.002
+    if not lit.any():
+        return crop
+    # Only the cells within one of a lit cell: beyond, the interpolated weight is nil.
+    rows, cols = np.nonzero(lit.any(axis=1))[0], np.nonzero(lit.any(axis=0))[0]
+    r0, r1 = max(rows[0] - 1, 0), min(rows[-1] + 2, w.shape[0])
+    c0, c1 = max(cols[0] - 1, 0), min(cols[-1] + 2, w.shape[1])
+    y0, y1, x0, x1 = r0 * cell, min(r1 * cell, h), c0 * cell, min(c1 * cell, wd)
+    sub = np.ascontiguousarray(w[r0:r1, c0:c1], np.float32)
+    # cv2.resize puts source sample j at the centre of output cell j (edges replicated).
+    wpx = cv2.resize(sub, ((c1 - c0) * cell, (r1 - r0) * cell), interpolation=cv2.INTER_LINEAR)[: y1 - y0, : x1 - x0]
+    inv = 1.0 / (1.0 - wpx)
+    part = crop[y0:y1, x0:x1].astype(np.float32)
+    part -= wpx[..., None] * np.asarray(colour, np.float32)
+    part *= inv[..., None]
+    out = crop.copy()
+    out[y0:y1, x0:x1] = np.clip(part + 0.5, 0.0, 255.0).astype(np.uint8)
+    return out
+
+
 class LightingCorrection:
     """The lighting step of the extraction: the local correction where the light varies across
     the ROI, then the global gains (on a uniform light they alone act, as before the local step).
@@ -602,7 +893,7 @@ class LightingCorrection:
     """
 
     def __init__(self, reference: LightingReference, time_constant_s: float = 0.1, local: bool = True,
-                 model: str = "offset", local_time_constant_s: float = 0.0) -> None:
+                 model: str = "band", local_time_constant_s: float = 0.0) -> None:
         self.reference = reference
         self.global_gains = LightingAdapter(reference, time_constant_s)
         self.local = LocalLightingAdapter(reference, model, local_time_constant_s) if local else None
