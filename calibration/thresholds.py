@@ -266,7 +266,9 @@ def _fit_classifier(crops, masks, min_area, max_area):
                 errors[name].append(contour_error(c, reference))
     if errors["luma"] and errors["probability"]:
         clf = replace(clf, edge_plane=min(errors, key=lambda k: float(np.mean(errors[k]))))
-    return clf
+    # Corners at the end of the valley between the lips (host/corners.py), not chosen by these
+    # masks: painted or automatic, they end where the lit lip ends, which is what it corrects.
+    return replace(clf, corners="valley")
 
 
 def _box_min_area(frames, roi, thr) -> int:

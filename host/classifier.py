@@ -36,6 +36,7 @@ from .validate import check_bgr_image
 
 KINDS = ("hsi-box", "lab-gmm")
 EDGE_PLANES = ("probability", "luma")
+CORNERS = ("mask", "valley")
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -114,6 +115,11 @@ class ColourClassifier:
         component (e.g. 12.84: the 99.5 % ellipsoid of a 3-D Gaussian); None:
         no gate. Off by default: the lip model of a dozen frames is tighter than
         the next frames' lips.
+    corners : str
+        Where the contour's mouth corners are put: ``"mask"`` (the lip mask's last columns,
+        as files written before this choice existed say by omission) or ``"valley"`` (the end
+        of the dark line between the lips where it reaches beyond the mask:
+        :mod:`lipcap.host.corners`; what calibration writes).
     """
 
     lip: GaussianMixture
@@ -124,6 +130,7 @@ class ColourClassifier:
     edge_plane: str = "probability"
     gate: Optional[float] = None
     kind: str = "lab-gmm"
+    corners: str = "mask"
 
     def __post_init__(self) -> None:
         if self.kind != "lab-gmm":
@@ -136,6 +143,8 @@ class ColourClassifier:
             raise ValueError(f"gate must be > 0, got {self.gate}")
         if self.edge_plane not in EDGE_PLANES:
             raise ValueError(f"edge_plane must be one of {', '.join(EDGE_PLANES)}, got {self.edge_plane!r}")
+        if self.corners not in CORNERS:
+            raise ValueError(f"corners must be one of {', '.join(CORNERS)}, got {self.corners!r}")
         if not (0.0 <= self.smooth_sigma <= 5.0):
             raise ValueError(f"smooth_sigma must be within [0, 5] pixels, got {self.smooth_sigma}")
 
@@ -153,7 +162,7 @@ class ColourClassifier:
 
     def identity(self) -> str:
         """Stable digest of what the posterior depends on (the table cache's key: the threshold,
-        smoothing and edge plane do not change the table)."""
+        smoothing, edge plane and corners do not change the table)."""
         from lipcap.typedconfig import to_dict  # the ground module; imported here to keep this one light
 
         d = to_dict(self)

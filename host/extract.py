@@ -65,6 +65,17 @@ class Extraction:
     shape_replaced: int = 0
 
 
+def calibrated_corners(calib: LipCalibration):
+    """The corner step the calibration asks for (:func:`lipcap.host.corners.corner_step` when its
+    classifier says ``corners="valley"``), or None."""
+    if calib.classifier is None or calib.classifier.corners != "valley":
+        return None
+    # numba-compiled: loaded only when a calibration uses it
+    from .corners import corner_step
+
+    return corner_step
+
+
 def crop_roi(image: np.ndarray, roi: Roi) -> np.ndarray:
     """The ROI of a frame, as a view.
 
@@ -112,7 +123,7 @@ def extract_contour(
     roi: Roi | None = None,
     adjust=None,
     shape_model=None,
-    corners=None,
+    corners="calibrated",
 ) -> Extraction:
     """Outer lip contour of one frame.
 
@@ -147,16 +158,19 @@ def extract_contour(
     shape_model : LipShapeModel, optional
         Edge columns this model cannot explain are replaced by its own
         (:mod:`lipcap.host.shape_fit`); its N must equal ``n_points``.
-    corners : callable, optional
+    corners : callable, "calibrated" or None
         ``corners(crop, mask, edges) -> LipEdges`` applied to the column scan's edges (ROI
         coordinates) before the shape fit: the mouth corners found in the image rather than
-        where the mask ends (:func:`lipcap.host.corners.corner_step`).
+        where the mask ends (:func:`lipcap.host.corners.corner_step`); "calibrated" (default):
+        that step when the calibration's classifier says ``corners="valley"``; None: none.
 
     Returns
     -------
     Extraction
     """
     roi = calib.roi if roi is None else _same_size(roi, calib.roi)
+    if isinstance(corners, str):
+        corners = calibrated_corners(calib)
     t0 = time.perf_counter()
     crop = _checked_crop(image, roi) if roi_applied else crop_roi(image, roi)
     if adjust is not None:
@@ -227,13 +241,14 @@ class Extractor:
         around the previous frame's lips (:class:`~lipcap.host.lighting.LocalLightingAdapter`).
     shape_model : LipShapeModel, optional
         Constrain each contour by this lip shape model (:mod:`lipcap.host.shape_fit`).
-    corners : callable, optional
-        A post-step on each frame's column-scan edges (see :func:`extract_contour`).
+    corners : callable, "calibrated" or None
+        A post-step on each frame's column-scan edges (see :func:`extract_contour`); default:
+        as the calibration says.
     """
 
     def __init__(self, calib: LipCalibration, n_points: int = 200, subpixel: bool = True,
                  adapt_lighting: bool = True, lighting_tau_s: float = 0.1, local_lighting: bool = False,
-                 shape_model=None, corners=None) -> None:
+                 shape_model=None, corners="calibrated") -> None:
         if n_points < 4 or n_points % 2:
             raise InputArrayError(f"n_points must be an even number >= 4, got {n_points}")
         if shape_model is not None and shape_model.n_points != n_points:
@@ -241,7 +256,7 @@ class Extractor:
                                   f"the extractor makes {n_points}")
         self.calib = calib
         self.shape_model = shape_model
-        self.corners = corners
+        self.corners = calibrated_corners(calib) if isinstance(corners, str) else corners
         self.n_points = n_points
         self.subpixel = subpixel
         self._lut = (ProbabilityLUT(calib.classifier) if calib.classifier is not None
