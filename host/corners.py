@@ -86,8 +86,8 @@ def _walk(luma, x, top, bottom, side, start_inside, max_reach):
     c = x.size
     h, w = luma.shape
     width = x[c - 1] - x[0]
-    inside = min(max(3, int(round(start_inside * width))), c)
-    reach = max(4, int(round(max_reach * width)))
+    inside = min(max(3, round(start_inside * width)), c)
+    reach = max(4, round(max_reach * width))
     # Rows the valley may start in: between the end columns' upper and lower edges (the end
     # column itself may hold one lip only, the other ending a few columns further in).
     lo, hi = 1 << 30, -(1 << 30)
@@ -226,7 +226,7 @@ def find_corners(image: np.ndarray, edges: LipEdges) -> tuple[Corner | None, Cor
         return None, None
     h, w = image.shape[:2]
     width = float(edges.x[-1] - edges.x[0])
-    reach = max(4, int(round(MAX_REACH * width))) + 2
+    reach = max(4, round(MAX_REACH * width)) + 2
     # Luma of the mouth's neighbourhood only, lightly blurred (H.264 noise).
     ox, oy = max(int(edges.x[0]) - reach, 0), max(int(np.floor(edges.top.min())) - 2, 0)
     ex, ey = min(int(edges.x[-1]) + reach + 1, w), min(int(np.ceil(edges.bottom.max())) + 3, h)
