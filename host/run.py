@@ -109,6 +109,16 @@ def run_summary(n, found, at_edge, dropped, light_limited, elapsed_s, source, tr
     }
 
 
+def pose_message(seq: int, timestamp_us: int, alpha, character, flags: int, lip: bool = False,
+                 compact: bool = True):
+    """The COEFFS a frame's pose goes as: the character's coefficients (without a mapping, the lip
+    coefficients stand in for them), followed by the lip coefficients only with ``lip`` (the
+    display draws the character's); ``compact``: COEFFS16 where the values fit (docs/protocol.md)."""
+    if character is None:
+        return coeffs(seq, timestamp_us, alpha, (), flags, compact=compact)
+    return coeffs(seq, timestamp_us, character, alpha if lip else (), flags, compact=compact)
+
+
 def main_run(args: argparse.Namespace) -> int:
     import cv2
 
@@ -173,10 +183,13 @@ def main_run(args: argparse.Namespace) -> int:
 
         char_id = bytes.fromhex(mapping.meta["character"])[:8] if mapping and "character" in mapping.meta else b"\0" * 8
         n_char = mapping.e_map.shape[0] if mapping else model.n_components
+        # The display draws the character's coefficients only: the lip ones cost 1 ms a pose at
+        # 115200 baud and go only when asked for (--link-lip), e.g. for a capture of the cable.
+        n_lip_sent = model.n_components if (mapping is not None and args.link_lip) else 0
         try:
             sender = Sender(args.link, baudrate=args.baud,
                             hello=lambda: hello(0, int(time.monotonic_ns() // 1000), char_id, n_char,
-                                                model.n_components, source.fps),
+                                                n_lip_sent, source.fps),
                             on_event=lambda k, d: print(f"lipcap run: link {k}: {d}", file=sys.stderr)).start()
         except BaseException:
             osc.stop()
@@ -237,9 +250,8 @@ def main_run(args: argparse.Namespace) -> int:
             if sender is not None:
                 if alpha is not None:
                     flags = FLAG_FOUND | (FLAG_HELD if (pose.state == "held" or held) else 0)
-                    sender.send(coeffs(seq_out % 65536, ts_us,
-                                       character if character is not None else alpha,
-                                       alpha if character is not None else (), flags))
+                    sender.send(pose_message(seq_out % 65536, ts_us, alpha, character, flags,
+                                             lip=bool(n_lip_sent), compact=not args.link_float32))
                 else:
                     sender.send(status(seq_out % 65536, ts_us, STATUS_NO_LIPS))
                 seq_out += 1

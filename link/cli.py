@@ -41,7 +41,8 @@ def main_selftest(args: argparse.Namespace) -> int:
             delay = start + i * period - time.monotonic()
             if delay > 0:
                 tick.wait(delay)
-            tx.send(coeffs(i % 0x10000, now_us(), rng.normal(size=2), rng.normal(size=3)))
+            lip = rng.normal(size=3) if args.lip else ()
+            tx.send(coeffs(i % 0x10000, now_us(), rng.normal(size=2), lip, compact=not args.float32))
         tx.flush(5)
         got = []
         deadline = time.monotonic() + 2.0 + 10 * 40 * 10 / args.baud
@@ -55,8 +56,9 @@ def main_selftest(args: argparse.Namespace) -> int:
     stats = rx.decoder.stats
     lat = np.array([(t / 1000 - m.timestamp_us) / 1000 for m, t in got]) if got else np.zeros(1)
     per_frame = tx.bytes_sent / max(tx.sent, 1)
-    print(f"lipcap link selftest — pty pair at {args.baud} baud, COEFFS (2 character + 3 lip floats) "
-          f"at {args.rate:g} Hz for {args.seconds:g} s")
+    kind = "COEFFS (float32)" if args.float32 else "COEFFS16"
+    print(f"lipcap link selftest — pty pair at {args.baud} baud, {kind} with 2 character "
+          f"{'+ 3 lip ' if args.lip else ''}coefficients at {args.rate:g} Hz for {args.seconds:g} s")
     # "lost": written to the cable and never decoded. A pose replaced before writing (the sending
     # thread was late, the newer pose wins) is counted apart: that is scheduling, not the link.
     print(f"  sent {n}, written {tx.sent}, replaced before writing {tx.replaced}, received {len(got)}, "
@@ -96,7 +98,10 @@ def main_encode(args: argparse.Namespace) -> int:
                 raise FileFormatError(f"{src}:{k}: a found frame without \"character\" or \"coefficients\" "
                                       "(run lipcap extract with --model)")
             lip = [float(x) for x in line["coefficients"]] if "character" in line and "coefficients" in line else []
-            out += encode(coeffs(n % 0x10000, ts, vec, lip, FLAG_FOUND))
+            # A decoded capture says how each pose went ("type"); other lines go as lipcap run
+            # sends them: COEFFS16 where the values fit, unless --float32.
+            compact = line.get("wire") == "COEFFS16" if line.get("type") == "COEFFS" else not args.float32
+            out += encode(coeffs(n % 0x10000, ts, vec, lip, FLAG_FOUND, compact=compact))
         n += 1
     atomic_write(args.out, bytes(out))
     print(f"encoded {n} messages, {len(out)} bytes → {args.out}", file=sys.stderr)

@@ -5,7 +5,7 @@ little-endian::
 
     offset size  field
     0      1     protocol version (1)
-    1      1     message type: 1 HELLO, 2 COEFFS, 3 STATUS
+    1      1     message type: 1 HELLO, 2 COEFFS, 3 STATUS, 4 COEFFS16
     2      2     sequence number (u16, wraps)
     4      8     capture timestamp, µs on the sender's monotonic clock (u64)
     12     1     flags: bit 0 lips found, bit 1 held, bit 2 neutral
@@ -14,6 +14,9 @@ little-endian::
     HELLO   character id (8 bytes), n_character (u8), n_lip (u8), nominal rate (u16, 1/100 Hz)
     COEFFS  n_character (u8), n_lip (u8), then n_character + n_lip float32
     STATUS  code (u8): 0 heartbeat, 1 no lips, 2 device lost, 3 shutting down
+    COEFFS16  as COEFFS, the values as int16 fixed point: value = int16 / 4096 (±7.9998 SD,
+            within 1/8192 SD of what was meant); the encoder sends it for a message built with
+            ``compact=True`` when every value fits, else COEFFS
 
 The CRC is CRC-16/CCITT-FALSE over the payload, appended little-endian.
 
@@ -35,8 +38,8 @@ from lipcap.errors import LipcapError
 from . import cobs
 
 PROTOCOL_VERSION = 1
-HELLO, COEFFS, STATUS = 1, 2, 3
-TYPE_NAMES = {HELLO: "HELLO", COEFFS: "COEFFS", STATUS: "STATUS"}
+HELLO, COEFFS, STATUS, COEFFS16 = 1, 2, 3, 4
+TYPE_NAMES = {HELLO: "HELLO", COEFFS: "COEFFS", STATUS: "STATUS", COEFFS16: "COEFFS16"}
 FLAG_FOUND, FLAG_HELD, FLAG_NEUTRAL = 1, 2, 4
 STATUS_HEARTBEAT, STATUS_NO_LIPS, STATUS_DEVICE_LOST, STATUS_SHUTDOWN = 0, 1, 2, 3
 STATUS_NAMES = {0: "heartbeat", 1: "no lips", 2: "device lost", 3: "shutting down"}
@@ -47,6 +50,13 @@ MAX_PAYLOAD = 240  # bytes before the CRC; anything longer is dropped and counte
 MAX_FRAME = MAX_PAYLOAD + 2 + MAX_PAYLOAD // 254 + 2  # COBS(payload+CRC) and its delimiter
 MAX_COEFFS = (MAX_PAYLOAD - HEADER.size - 2) // 4  # 56 float32 in one COEFFS
 FLOAT32_MAX = 3.4028234663852886e38
+# COEFFS16: Q3.12 fixed point. Coefficients are in SD; the dog's largest vertex moves 8.3 % of its
+# height per SD, so 1/8192 SD is 1/50 px on a 2160-px-tall screen, and ±8 SD holds every pose
+# the tracker (±4 SD) and the display (±3 SD for the dog) let through. Fixed point, not float16:
+# the same step everywhere (float16 loses 8x that between 4 and 8 SD) and no half-float decoding
+# on a microcontroller.
+FIXED16_SCALE = 4096
+FIXED16_MAX = 32767 / FIXED16_SCALE  # -32768 is never sent: the range stays symmetric
 
 
 class EncodeError(LipcapError, ValueError):
@@ -59,7 +69,9 @@ class Message:
 
     ``character`` and ``lip`` are the coefficient vectors (COEFFS), ``status``
     the STATUS code, ``character_id``/``rate_hz``/``n_character``/``n_lip`` the
-    HELLO fields.
+    HELLO fields. ``compact``: a pose that goes as COEFFS16 when its values fit (see
+    :func:`payload`); a decoded COEFFS16 is a COEFFS message with ``compact`` set, so readers
+    that check ``type == COEFFS`` take both, and it encodes back to the same bytes.
     """
 
     type: int
@@ -73,25 +85,46 @@ class Message:
     n_character: int = 0
     n_lip: int = 0
     rate_hz: float = 0.0
+    compact: bool = False
+
+    @property
+    def wire_type(self) -> int:
+        """The type byte this message goes as: COEFFS16 for a compact pose whose values fit."""
+        if self.type == COEFFS and self.compact and _fixed16(self.character + self.lip) is not None:
+            return COEFFS16
+        return self.type
 
     @property
     def type_name(self) -> str:
+        """``"HELLO"``, ``"COEFFS"`` (a pose, however it goes on the wire), ``"STATUS"``."""
         return TYPE_NAMES.get(self.type, f"type {self.type}")
+
+    @property
+    def wire_name(self) -> str:
+        """The name of the type it goes as on the wire: ``"COEFFS16"`` for a compact pose that fits."""
+        t = self.wire_type
+        return TYPE_NAMES.get(t, f"type {t}")
 
     def to_json(self) -> dict:
         """A JSON-ready dict (what ``lipcap link decode`` writes), named as ``lipcap run --out``
         names the same things, so a capture renders (``lipcap render``) and re-encodes as it was:
         ``timestamp_us`` (µs, the wire's unit), ``found``, ``character`` (the vector the display
-        draws) and ``coefficients`` (the lip coefficients, when sent)."""
+        draws) and ``coefficients`` (the lip coefficients, when sent). A pose that came as COEFFS16
+        is ``"type": "COEFFS"`` too, with ``"wire": "COEFFS16"``."""
         d = {"type": self.type_name, "seq": self.seq, "timestamp_us": self.timestamp_us,
              "found": self.type == COEFFS and bool(self.flags & FLAG_FOUND),
              "flags": {"found": bool(self.flags & FLAG_FOUND), "held": bool(self.flags & FLAG_HELD),
                        "neutral": bool(self.flags & FLAG_NEUTRAL)}}
         if self.type == COEFFS:
-            # float32 on the wire: 7 significant digits say all it holds
-            d["character"] = [float(f"{v:.7g}") for v in self.character]
+            # COEFFS16 values (k/4096) are written exactly, float32 ones in the fewest digits that
+            # give the same float32 back (a capture re-encodes to its own bytes)
+            compact = self.wire_type == COEFFS16
+            text = float if compact else _float32_text
+            if compact:
+                d["wire"] = "COEFFS16"
+            d["character"] = [text(v) for v in self.character]
             if self.lip:
-                d["coefficients"] = [float(f"{v:.7g}") for v in self.lip]
+                d["coefficients"] = [text(v) for v in self.lip]
         elif self.type == STATUS:
             d["status"] = STATUS_NAMES.get(self.status, str(self.status))
         elif self.type == HELLO:
@@ -100,9 +133,23 @@ class Message:
         return d
 
 
-def coeffs(seq: int, timestamp_us: int, character, lip=(), flags: int = FLAG_FOUND) -> Message:
+def _float32_text(v: float) -> float:
+    """The shortest decimal (6 to 9 significant digits) that is the same float32 as ``v``."""
+    f32 = struct.Struct("<f")
+    want = f32.pack(v)
+    for digits in (6, 7, 8):
+        t = float(f"{v:.{digits}g}")
+        if f32.pack(t) == want:
+            return t
+    return float(f"{v:.9g}")  # 9 digits always suffice for a float32
+
+
+def coeffs(seq: int, timestamp_us: int, character, lip=(), flags: int = FLAG_FOUND,
+           compact: bool = False) -> Message:
+    """A pose. ``compact``: send it as COEFFS16 (2 bytes a value, within 1/8192 SD) when every
+    value rounds into ±:data:`FIXED16_MAX`, else as COEFFS (float32); never clipped."""
     return Message(COEFFS, seq, timestamp_us, flags, tuple(float(v) for v in character),
-                   tuple(float(v) for v in lip))
+                   tuple(float(v) for v in lip), compact=compact)
 
 
 def status(seq: int, timestamp_us: int, code: int, flags: int = 0) -> Message:
@@ -123,6 +170,20 @@ def _finite(values, what: str) -> None:
             raise EncodeError(f"{what} value {v} does not fit a float32")
 
 
+def _fixed16(values) -> list[int] | None:
+    """The COEFFS16 integers of ``values`` (round half to even of value × 4096), or None when
+    one does not fit (or is not finite: the float32 path refuses it with its reason)."""
+    out = []
+    for v in values:
+        if not abs(v) < 8.0:  # also False for NaN
+            return None
+        k = round(v * FIXED16_SCALE)  # exact product (a power of 2), rounded half to even
+        if abs(k) > 32767:
+            return None
+        out.append(k)
+    return out
+
+
 def payload(msg: Message) -> bytes:
     """The payload of a message (before CRC and COBS).
 
@@ -137,13 +198,16 @@ def payload(msg: Message) -> bytes:
         raise EncodeError(f"timestamp {msg.timestamp_us} is not a u64 of microseconds")
     if not 0 <= msg.flags <= 0xFF:
         raise EncodeError(f"flags {msg.flags} do not fit a byte")
-    head = HEADER.pack(PROTOCOL_VERSION, msg.type, msg.seq, msg.timestamp_us, msg.flags)
     if msg.type == COEFFS:
         nc, nl = len(msg.character), len(msg.lip)
         if nc + nl > MAX_COEFFS or nc < 1:
             raise EncodeError(f"COEFFS carries 1 … {MAX_COEFFS} numbers in all, got {nc} + {nl}")
         _finite(msg.character, "character coefficients")
         _finite(msg.lip, "lip coefficients")
+        fixed = _fixed16(msg.character + msg.lip) if msg.compact else None
+        if fixed is not None:
+            head = HEADER.pack(PROTOCOL_VERSION, COEFFS16, msg.seq, msg.timestamp_us, msg.flags)
+            return head + struct.pack(f"<BB{nc + nl}h", nc, nl, *fixed)
         body = struct.pack(f"<BB{nc + nl}f", nc, nl, *msg.character, *msg.lip)
     elif msg.type == STATUS:
         if msg.status not in STATUS_NAMES:
@@ -160,7 +224,7 @@ def payload(msg: Message) -> bytes:
                                               int(round(msg.rate_hz * 100)))
     else:
         raise EncodeError(f"unknown message type {msg.type}")
-    return head + body
+    return HEADER.pack(PROTOCOL_VERSION, msg.type, msg.seq, msg.timestamp_us, msg.flags) + body
 
 
 def _crc(data: bytes) -> int:
@@ -203,6 +267,14 @@ def parse_payload(p: bytes) -> Message | str:
         if not math.isfinite(sum(values)):
             return "non_finite"
         return Message(COEFFS, seq, ts, flags, values[:nc], values[nc:])
+    if mtype == COEFFS16:
+        if len(body) < 2:
+            return "bad_length"
+        nc, nl = body[0], body[1]
+        if nc < 1 or len(body) != 2 + 2 * (nc + nl):
+            return "bad_length"
+        values = tuple(k / FIXED16_SCALE for k in struct.unpack_from(f"<{nc + nl}h", body, 2))
+        return Message(COEFFS, seq, ts, flags, values[:nc], values[nc:], compact=True)
     if mtype == STATUS:
         if len(body) != 1:
             return "bad_length"
@@ -318,5 +390,5 @@ class Decoder:
         if msg.type != HELLO:
             self._last_seq = msg.seq
         self.stats.frames += 1
-        self.stats.by_type[msg.type_name] = self.stats.by_type.get(msg.type_name, 0) + 1
+        self.stats.by_type[msg.wire_name] = self.stats.by_type.get(msg.wire_name, 0) + 1
         return msg

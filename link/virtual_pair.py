@@ -31,10 +31,15 @@ class VirtualSerialPair:
         Pacing of the bridge (bytes/s = baudrate / 10); 0 disables pacing.
     directory : str, optional
         Where the two symlinks live (default: a fresh temporary folder).
+    trace : bool
+        Keep, for each chunk carried, ``(from_a, read_ns, delivered_ns, data)`` in :attr:`trace`
+        (``time.monotonic_ns``): when the bridge read it and when its last byte was handed to the
+        other end, for benchmarks that split a link's latency into wire and the rest.
     """
 
-    def __init__(self, baudrate: int = 115200, directory: str | None = None) -> None:
+    def __init__(self, baudrate: int = 115200, directory: str | None = None, trace: bool = False) -> None:
         self.baudrate = baudrate
+        self.trace: list[tuple[bool, int, int, bytes]] | None = [] if trace else None
         self._dir = Path(directory or tempfile.mkdtemp(prefix="lipcap-tty-"))
         self.a_path = str(self._dir / "ttyA")
         self.b_path = str(self._dir / "ttyB")
@@ -111,6 +116,7 @@ class VirtualSerialPair:
                     continue
                 if not data:
                     continue
+                read_ns = time.monotonic_ns()
                 if self.baudrate:
                     now = time.monotonic()
                     free_at[fd] = max(free_at[fd], now) + len(data) * 10.0 / self.baudrate
@@ -128,3 +134,5 @@ class VirtualSerialPair:
                         break
                     view = view[n:]
                 self.bytes_bridged += len(data)
+                if self.trace is not None:
+                    self.trace.append((fd == ma, read_ns, time.monotonic_ns(), data))

@@ -52,17 +52,69 @@ def _window(samples, t0: float):
     return (after[0], after[-1]) if len(after) >= 2 else (None, None)
 
 
+def _quantiles(values) -> dict:
+    v = np.asarray(values, float)
+    return {q: round(float(np.percentile(v, p)), 3) for q, p in (("p50", 50), ("p99", 99), ("max", 100))}
+
+
+# Where a pose's capture→pixels goes, from the display's log and the cable's trace (all on one
+# steady clock): name, (from, to) of the per-pose times below.
+PARTS = (("run: capture → on the cable", "capture", "cable_read"),
+         ("cable (paced) + display's reader", "cable_read", "received"),
+         ("display: decoded → drawing", "received", "woke"),
+         ("display: draw → pixels", "woke", "drawn"))
+
+
+def breakdown(out, t0_us: float) -> dict | None:
+    """Per-pose parts of capture→pixels (:data:`PARTS`), p50/p99/max in ms, the mean of each over
+    the slowest 1 % of poses, and the wire time the cable's pacing sets (bytes × 10 / baud). None
+    without a cable trace or the display's timings."""
+    if not out.link_trace:
+        return None
+    from lipcap.link.codec import COEFFS, Decoder
+
+    dec, read_us, sizes, stream = Decoder(), {}, [], b""
+    for from_run, read_ns, _, data in out.link_trace:
+        if not from_run:
+            continue
+        stream += data
+        for m in dec.feed(data):  # the chunk that ends a frame puts it on the cable
+            if m.type == COEFFS:
+                read_us[m.timestamp_us] = read_ns / 1000
+        *frames, stream = stream.split(b"\x00")
+        sizes += [len(f) + 1 for f in frames if f]
+    rows = [(e["capture_us"], read_us[e["capture_us"]], e["received_us"], e["woke_us"], e["drawn_us"])
+            for e in out.display_log
+            if "capture_us" in e and e["drawn_us"] >= t0_us and e["capture_us"] in read_us]
+    if not rows:
+        return None
+    a = np.array(rows, float)
+    col = {"capture": 0, "cable_read": 1, "received": 2, "woke": 3, "drawn": 4}
+    parts = {name: (a[:, col[b]] - a[:, col[f]]) / 1e3 for name, f, b in PARTS}
+    total = (a[:, 4] - a[:, 0]) / 1e3
+    slow = total >= np.percentile(total, 99)
+    return {"poses": len(rows),
+            "parts_ms": {name: {**_quantiles(v), "slowest_1pct_mean": round(float(v[slow].mean()), 3)}
+                         for name, v in parts.items()},
+            "bytes_per_frame": round(float(np.median(sizes)), 1) if sizes else None}
+
+
 def measure(out, warmup_s: float) -> dict:
     """Figures from a finished chain (see the module docstring)."""
     run_lines = out.run_lines
     t_start = run_lines[0]["timestamp"] if run_lines else 0.0
-    t0 = t_start + warmup_s
+    # From the later start: a display that came up late (a loaded machine) first reads poses the
+    # cable held for it, seconds old, which say nothing about the chain.
+    drawn = [e["drawn_us"] / 1e6 for e in out.display_log if "latency_ms" in e]
+    t0 = max(t_start, drawn[0] if drawn else t_start) + warmup_s
     lat = np.array([e["latency_ms"] for e in out.display_log
                     if "latency_ms" in e and e["drawn_us"] / 1e6 >= t0])
     fig = {"poses_measured": int(lat.size)}
     if lat.size:
-        fig["capture_to_pixels_ms"] = {q: round(float(np.percentile(lat, p)), 3)
-                                       for q, p in (("p50", 50), ("p99", 99), ("max", 100))}
+        fig["capture_to_pixels_ms"] = _quantiles(lat)
+    parts = breakdown(out, t0 * 1e6)
+    if parts is not None:
+        fig["breakdown"] = parts
     stats = out.run_stats or {}
     fig["run"] = {k: stats.get(k) for k in ("frames", "lips_found", "dropped", "processed_fps",
                                             "capture_to_sent_ms")}
@@ -87,8 +139,34 @@ def measure(out, warmup_s: float) -> dict:
     return fig
 
 
+# What ``--compare`` runs beside today's chain: the link and display as they were before COEFFS16
+# (float32 COEFFS carrying the 3 lip coefficients too, 39 bytes at 2 + 3; llvmpipe's raster
+# threads, one per CPU, its default).
+BEFORE_RUN_ARGS = ("--link-float32", "--link-lip")
+
+
+def _before_display_env() -> dict:
+    return {"LP_NUM_THREADS": str(min(os.cpu_count() or 1, 16))}
+
+
+def _one_chain(rec, models: Path, workdir: Path, args, before: bool, tick) -> dict:
+    load_start = load_average()
+    out = run_chain(models, workdir, rec.path,
+                    run_args=["--sim-fps", f"{args.rate:g}", "--loop", "--seconds", f"{args.seconds:g}",
+                              "--report-every", "30", *(BEFORE_RUN_ARGS if before else ())],
+                    display_args=["--pace", "message", "--fps", f"{args.rate:g}", "--size", args.size],
+                    baud=args.baud, sample_every_s=1.0, on_sample=tick, timeout_s=args.seconds + 300,
+                    trace_link=True, display_env=_before_display_env() if before else None)
+    fig = measure(out, args.warmup)
+    fig.update({"rate_hz": args.rate, "seconds": args.seconds, "baud": args.baud, "display_size": args.size,
+                "load_average": {"start": load_start, "end": load_average()}, "cpus": os.cpu_count(),
+                "variant": "before" if before else "now"})
+    return fig
+
+
 def main_bench_e2e(args: argparse.Namespace) -> int:
     rec = open_recording(bundled_recording())
+    rounds = args.rounds if args.compare else 1
     with tempfile.TemporaryDirectory(prefix="lipcap-e2e-") as tmp:
         tmp = Path(tmp)
         models = Path(args.models) if args.models else tmp / "models"
@@ -103,26 +181,60 @@ def main_bench_e2e(args: argparse.Namespace) -> int:
                 raise ConfigError(f"{models / name} is missing (lipcap demo writes all three)")
         print(f"lipcap bench e2e — {rec.path.name} looped at {args.rate:g} Hz for {args.seconds:g} s, "
               f"{args.baud} baud pty, display {args.size} headless drawing on arrival; "
-              f"first {args.warmup:g} s left out", file=sys.stderr)
-        load_start = load_average()
-        with tqdm(total=int(args.seconds), unit="s", file=sys.stderr, desc="soak", disable=None) as bar:
+              f"first {args.warmup:g} s left out"
+              + (f"; {rounds} rounds of before/now alternating" if args.compare else ""), file=sys.stderr)
+        runs = []
+        with tqdm(total=int(args.seconds) * rounds * (2 if args.compare else 1), unit="s", file=sys.stderr,
+                  desc="soak", disable=None) as bar:
             def tick():
                 if bar.n < bar.total:
                     bar.update(1)
 
-            out = run_chain(models, tmp / "chain", rec.path,
-                            run_args=["--sim-fps", f"{args.rate:g}", "--loop", "--seconds", f"{args.seconds:g}",
-                                      "--report-every", "30"],
-                            display_args=["--pace", "message", "--fps", f"{args.rate:g}", "--size", args.size],
-                            baud=args.baud, sample_every_s=1.0, on_sample=tick,
-                            timeout_s=args.seconds + 300)
-        fig = measure(out, args.warmup)
-    fig.update({"rate_hz": args.rate, "seconds": args.seconds, "baud": args.baud, "display_size": args.size,
-                "load_average": {"start": load_start, "end": load_average()}, "cpus": os.cpu_count()})
-    _report(fig)
+            for r in range(rounds):
+                # alternate which goes first: a machine getting busier or quieter favours neither
+                order = ([True, False] if r % 2 == 0 else [False, True]) if args.compare else [False]
+                for before in order:
+                    runs.append(_one_chain(rec, models, tmp / f"chain{len(runs)}", args, before, tick))
+    if not args.compare:
+        fig = runs[0]
+        _report(fig)
+        if args.json:
+            atomic_write(args.json, json.dumps(fig, indent=2) + "\n")
+        return 0
+    for fig in runs:
+        print(f"--- round {runs.index(fig) // 2 + 1}, {fig['variant']}"
+              + (" (float32 COEFFS with lip coefficients, llvmpipe threaded)" if fig["variant"] == "before" else ""))
+        _report(fig)
+    summary = _compare_summary(runs)
     if args.json:
-        atomic_write(args.json, json.dumps(fig, indent=2) + "\n")
+        atomic_write(args.json, json.dumps({"runs": runs, "summary": summary}, indent=2) + "\n")
     return 0
+
+
+def _compare_summary(runs: list) -> dict:
+    """Per variant: each round's capture→pixels p50/p99 and their median; printed as a table."""
+    summary = {}
+    print(f"=== before vs now, {len(runs) // 2} rounds each at {runs[0]['rate_hz']:g} Hz / {runs[0]['baud']} baud "
+          f"(capture→pixels ms; bytes per pose frame)")
+    for variant in ("before", "now"):
+        figs = [f for f in runs if f["variant"] == variant and "capture_to_pixels_ms" in f]
+        if not figs:
+            continue
+        p50 = [f["capture_to_pixels_ms"]["p50"] for f in figs]
+        p99 = [f["capture_to_pixels_ms"]["p99"] for f in figs]
+        size = (figs[0].get("breakdown") or {}).get("bytes_per_frame")
+        loads = [f["load_average"]["start"] for f in figs]
+        summary[variant] = {"p50_each": p50, "p99_each": p99, "p50_median": float(np.median(p50)),
+                            "p99_median": float(np.median(p99)), "bytes_per_frame": size, "load_at_start": loads}
+        print(f"  {variant:>6}: p50 {' '.join(f'{v:.2f}' for v in p50)} (median {np.median(p50):.2f}); "
+              f"p99 {' '.join(f'{v:.2f}' for v in p99)} (median {np.median(p99):.2f}); {size} bytes; "
+              f"load at start {' '.join(str(v) for v in loads)}")
+    target = HEADROOM_TARGETS.get((float(runs[0]["rate_hz"]), int(runs[0]["baud"])))
+    if target is not None and "now" in summary:
+        ok = summary["now"]["p99_median"] <= target[0]
+        print(f"  issue #16's p99 ≤ {target[0]:g} ms at this rate and baud: {'met' if ok else 'MISSED'} by the "
+              f"median of now's rounds")
+    return summary
 
 
 def _report(fig: dict) -> None:
@@ -135,7 +247,14 @@ def _report(fig: dict) -> None:
         print(f"capture → pixels: p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms "
               f"over {fig['poses_measured']} poses ({verdict} the p99 ≤ {TARGET_P99_MS:g} ms target)")
     cs = r.get("capture_to_sent_ms") or {}
-    print(f"capture → bytes written (lipcap run): p50 {cs.get('p50')} ms, p99 {cs.get('p99')} ms")
+    print(f"capture → bytes written (lipcap run, whole run): p50 {cs.get('p50')} ms, p99 {cs.get('p99')} ms")
+    bd = fig.get("breakdown")
+    if bd:
+        size = bd["bytes_per_frame"]
+        wire = f"; the wire itself {size * 10e3 / fig['baud']:.2f} ms for {size:g} bytes" if size else ""
+        print(f"where it goes, per pose (p50 / p99 / mean over the slowest 1 %, ms){wire}:")
+        for name, q in bd["parts_ms"].items():
+            print(f"  {name:<36} {q['p50']:6.2f} / {q['p99']:6.2f} / {q['slowest_1pct_mean']:6.2f}")
     total_cpu = 0.0
     for name in ("run", "display"):
         p = fig.get(name + "_process")

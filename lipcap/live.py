@@ -65,6 +65,7 @@ class ChainOutput:
     frames: list
     run_stats: Optional[dict]
     samples: dict = field(default_factory=dict)
+    link_trace: Optional[list] = None  # the cable's chunks (VirtualSerialPair.trace) with trace_link
 
 
 class ChainControl:
@@ -156,7 +157,8 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
               during: Optional[Callable[[ChainControl], None]] = None,
               sample_every_s: Optional[float] = None, timeout_s: float = 900.0,
               grace_s: float = 1.0, on_sample: Optional[Callable[[], None]] = None,
-              until: str = "run") -> ChainOutput:
+              until: str = "run", trace_link: bool = False,
+              display_env: Optional[dict] = None) -> ChainOutput:
     """Run display + run over a virtual serial pair until the run ends.
 
     Parameters
@@ -175,6 +177,8 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
     until : ``"run"``: the chain ends when the run does (the display follows ``grace_s`` later);
         ``"display"``: when the display does (a window the user closes), and the run is then
         stopped with SIGTERM (it tells the display "shutting down", flushes and exits)
+    trace_link : keep what the cable carried and when (:attr:`ChainOutput.link_trace`)
+    display_env : variables set in the display's environment (e.g. ``LP_NUM_THREADS``)
 
     Raises
     ------
@@ -187,7 +191,7 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
     workdir.mkdir(parents=True, exist_ok=True)
     run_err, display_err = workdir / "run.stderr", workdir / "display.stderr"
     samples: dict[str, list[ProcessSample]] = {"run": [], "display": []}
-    with VirtualSerialPair(baud) as pair, run_err.open("w") as run_fh, display_err.open("w") as disp_fh:
+    with VirtualSerialPair(baud, trace=trace_link) as pair, run_err.open("w") as run_fh, display_err.open("w") as disp_fh:
         display_cmd = [*_cli(), "display", "--link", pair.b_path, "--baud", str(baud), *display_args]
         if headless:
             display_cmd += ["--headless", "--log", str(workdir / "display.jsonl")]
@@ -198,7 +202,8 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
                    "--link", pair.a_path, "--baud", str(baud), "--out", str(workdir / "run.jsonl"),
                    "--stats", str(workdir / "run_stats.json"), *run_args]
         # stderr goes to files: a long soak prints more than a pipe holds.
-        display = subprocess.Popen(display_cmd, stdin=subprocess.DEVNULL, stdout=disp_fh, stderr=disp_fh)
+        env = None if not display_env else {**os.environ, **display_env}
+        display = subprocess.Popen(display_cmd, stdin=subprocess.DEVNULL, stdout=disp_fh, stderr=disp_fh, env=env)
         run = subprocess.Popen(run_cmd, stdin=subprocess.DEVNULL, stdout=run_fh, stderr=run_fh)
         try:
             if during is not None:
@@ -247,6 +252,7 @@ def run_chain(models: Path, workdir: Path, recording: str | os.PathLike, run_arg
         frames=sorted(frames_dir.glob("*.png")) if frames_dir.is_dir() else [],
         run_stats=json.loads(stats_path.read_text()) if stats_path.exists() else None,
         samples=samples,
+        link_trace=pair.trace,
     )
 
 

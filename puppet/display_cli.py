@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import signal
 import sys
@@ -39,6 +40,7 @@ class LiveState:
         self.shown = 0
         self.arrived = threading.Event()  # set on each message: a low-latency loop renders at once
         self.capture_us: int | None = None  # capture timestamp of the newest pose applied by step()
+        self.received_ns: int | None = None  # when the reader decoded that pose (monotonic ns)
 
     def _on_message(self, msg, t_ns) -> None:
         try:
@@ -53,7 +55,7 @@ class LiveState:
         ``capture_us`` is then the newest COEFFS capture timestamp applied (None if none)."""
         self.receiver.check_not_taken()  # another display holds the port: end, do not split its bytes
         latest = None
-        self.capture_us = None
+        self.capture_us = self.received_ns = None
         self.arrived.clear()
         while True:
             try:
@@ -63,7 +65,7 @@ class LiveState:
             self.follower.message(msg, now)
             latest = t_ns
             if msg.type == COEFFS:
-                self.capture_us = msg.timestamp_us
+                self.capture_us, self.received_ns = msg.timestamp_us, t_ns
         stats = self.receiver.decoder.stats
         self.follower.wrong_version(stats.bad_version if stats.frames == 0 else 0)
         pose = self.follower.update(now, self.receiver.connected.is_set(), stats.dropped + stats.seq_gaps)
@@ -81,8 +83,20 @@ def _stop_event() -> threading.Event:
     return stop
 
 
+def software_gl_in_caller() -> None:
+    """Have Mesa's software rasteriser (llvmpipe) draw in the display's own thread, unless the
+    environment already says otherwise (``LP_NUM_THREADS``; other drivers ignore it). Handing each
+    small frame to llvmpipe's raster threads (one per CPU) and waking them costs more than they
+    gain here, and on a loaded machine each hand-over can wait for a core: at 320x240 on the 2
+    loaded cores, draw + finish took p50 0.75-0.8 / p99 0.9-1.3 ms in the caller against
+    0.9-1.1 / 3.4-8.7 ms threaded (p50 1.7-1.8 vs 2.0 ms at 640x480). Call before the context."""
+    os.environ.setdefault("LP_NUM_THREADS", "0")
+
+
 def run_headless(args, character, state: LiveState, stop: threading.Event) -> int:
     from .gl import Offscreen, headless_context, msaa_samples
+
+    software_gl_in_caller()
 
     size = parse_size(args.size)
     if args.pace == "message" and args.out and str(args.out).endswith(".mp4"):
@@ -102,6 +116,7 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
             now = time.monotonic() - start
             if args.seconds and now >= args.seconds:
                 break
+            woke_us = time.monotonic_ns() // 1000
             pose, _ = state.step(now)
             target.use()
             scene.draw(pose, size)
@@ -113,6 +128,8 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
                      "state": st.state, "pose": [round(float(v), 4) for v in pose]}
             if state.capture_us is not None:  # capture (camera timestamp) → pixels, same steady clock
                 entry["latency_ms"] = round((drawn_us - state.capture_us) / 1e3, 3)
+                # where the time went: the reader decoded it, the loop woke to draw it (same clock)
+                entry.update(capture_us=state.capture_us, received_us=state.received_ns // 1000, woke_us=woke_us)
                 latency.add(entry["latency_ms"])
             if sink is not None:
                 sink.write(draw_status(pixels, st.line(), error=st.error is not None))

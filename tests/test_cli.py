@@ -142,7 +142,7 @@ def test_link_encode_decode_round_trip(tmp_path, capsys):
 def test_link_selftest_command(capsys):
     assert main(["link", "selftest", "--rate", "60", "--seconds", "1"]) == 0
     out = capsys.readouterr().out
-    assert "lost 0" in out and "39 bytes on the wire" in out
+    assert "lost 0" in out and "23 bytes on the wire" in out  # COEFFS16, 2 character values, as lipcap run
     sent = re.search(r"sent (\d+), written (\d+), replaced before writing (\d+), received (\d+)", out)
     n, written, replaced, received = map(int, sent.groups())
     # Every pose written arrived; one replaced by a newer one only if the sending thread was late.
