@@ -353,6 +353,10 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     e2.add_argument("--models", type=InputPath,
                     help="folder with calib.json, lip_model.npz, mapping.json (default: "
                     "calibrated on the bundled recording first)")
+    e2.add_argument("--compare", action="store_true",
+                    help="alternate runs of the chain as it was before COEFFS16 (float32 COEFFS with the lip "
+                    "coefficients, llvmpipe threaded) and as it is now; --rounds of each")
+    e2.add_argument("--rounds", type=argtypes.count, default=3, help="with --compare: runs of each (default 3)")
     e2.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     e2.set_defaults(func=_run("lipcap.bench_e2e", "main_bench_e2e"))
     am = bsub.add_parser("automasks", help="automatic lip masks vs true and hand-drawn masks",
@@ -440,6 +444,8 @@ def _add_link(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--baud", type=argtypes.baud, default=115200)
     t.add_argument("--rate", type=argtypes.rate, default=60.0, help="messages per second (default 60)")
     t.add_argument("--seconds", type=argtypes.seconds, default=3.0)
+    t.add_argument("--lip", action="store_true", help="3 lip coefficients too, as lipcap run --link-lip")
+    t.add_argument("--float32", action="store_true", help="float32 COEFFS, as lipcap run --link-float32")
     t.set_defaults(func=_run("lipcap.link.cli", "main_selftest"))
     e = lsub.add_parser("encode", help="JSON lines (lipcap extract/run output) → wire bytes",
                         description="One COEFFS message per line (the line's \"character\" vector, or "
@@ -447,6 +453,9 @@ def _add_link(sub: argparse._SubParsersAction) -> None:
                         "no-lips STATUS. Sequence numbers count from 0.")
     e.add_argument("input", type=InputPath)
     e.add_argument("--out", type=OutputFile, required=True)
+    e.add_argument("--float32", action="store_true",
+                   help="float32 COEFFS for lines that do not say their type (default: COEFFS16 where the "
+                   "values fit, as lipcap run sends; a decoded capture's lines keep their own: \"wire\": \"COEFFS16\" or not)")
     e.set_defaults(func=_run("lipcap.link.cli", "main_encode"))
     d = lsub.add_parser("decode", help="captured wire bytes → JSON lines, errors on stderr",
                         description="Decode a captured byte stream: one JSON line per valid message "
@@ -598,6 +607,12 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="mapping onto the character (else lip coefficients are sent)")
     p.add_argument("--link", help="serial URL or path for the display")
     p.add_argument("--baud", type=argtypes.baud, default=115200)
+    p.add_argument("--link-lip", action="store_true",
+                   help="with --mapping: COEFFS also carry the lip coefficients (the display does not draw "
+                   "them; for a capture of the cable)")
+    p.add_argument("--link-float32", action="store_true",
+                   help="send poses as float32 COEFFS, not COEFFS16 (for a display written before "
+                   "COEFFS16, docs/protocol.md)")
     p.add_argument("--out", type=OutputFile, help="JSON lines per frame")
     p.add_argument("--seconds", type=argtypes.seconds, help="stop after this long")
     p.add_argument("--fast", action="store_true", help="sim: as fast as possible instead of camera rate")
