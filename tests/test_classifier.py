@@ -92,6 +92,25 @@ def test_calibration_file_round_trip_and_old_files(calib, tmp_path):
         LipCalibration.load(path)
 
 
+def test_corners_from_the_calibration_and_old_files(calib, tmp_path):
+    from lipcap.host.corners import corner_step
+
+    assert calib.classifier.corners == "valley"  # what calibration writes
+    assert Extractor(calib).corners is corner_step
+    assert Extractor(calib, corners=None).corners is None
+    path = tmp_path / "c.json"
+    calib.save(path)
+    data = json.loads(path.read_text())
+    del data["classifier"]["corners"]  # a file from before the corner step: corners where the mask ends
+    path.write_text(json.dumps(data))
+    old = LipCalibration.load(path)
+    assert old.classifier.corners == "mask" and Extractor(old).corners is None
+    data["classifier"]["corners"] = "nearest"
+    path.write_text(json.dumps(data))
+    with pytest.raises(FileFormatError, match="corners"):
+        LipCalibration.load(path)
+
+
 def test_hsi_box_mode_is_the_papers_box(frames):
     calib = calibrate_thresholds(frames, classifier="hsi-box").calibration
     assert calib.classifier is None
