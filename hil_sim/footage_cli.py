@@ -51,15 +51,27 @@ def _training(anns, a):
     return [b for b in anns if b.placement == a.placement and b.frame != a.frame]
 
 
-def _held_out(frames, anns, labelled, margin, classifier):
+def _scores(res, a):
+    """(error % of the lip width, worst point % of the lip width), None each when not found."""
+    if not res.found:
+        return None, None
+    return (100 * contour_error(res.contour, a.outer) / a.width,
+            100 * float(point_to_polyline_distance(res.contour, a.outer).max()) / a.width)
+
+
+def _held_out(frames, anns, labelled, margin, classifier, mask_corners=None):
     """Leave one annotated frame out, calibrate on the rest of its placement, extract the one left
-    out: [(Extraction, error px or None)] in the annotations' order."""
+    out: [(Extraction, error px or None)] in the annotations' order. With a list as
+    ``mask_corners``, also the same frames with the corners where the mask ends (the corner step
+    off, as before it existed: :mod:`lipcap.host.corners`), appended as (error %, worst point %)."""
     out = []
     for a in anns:
         train = [labelled[b.frame] for b in _training(anns, a)]
         calib = calibrate_thresholds(train, margin=margin, classifier=classifier).calibration
         res = Extractor(calib)(frames[a.frame])
         out.append((res, contour_error(res.contour, a.outer) if res.found else None))
+        if mask_corners is not None:
+            mask_corners.append(_scores(Extractor(calib, corners=None)(frames[a.frame]), a))
     return out
 
 
@@ -67,12 +79,13 @@ def _own_mask(frames, a, labelled, margin, classifier):
     """Calibrated on the frame's own mask (the classifier's best case): (error % of the lip width or
     None, mask IoU against the hand-drawn mask)."""
     frame = frames[a.frame]
-    res = Extractor(calibrate_thresholds([labelled[a.frame]], margin=margin, classifier=classifier).calibration)(frame)
+    calib = calibrate_thresholds([labelled[a.frame]], margin=margin, classifier=classifier).calibration
+    res = Extractor(calib)(frame)
     full = np.zeros(frame.shape[:2], bool)
     r = res.roi
     full[r.y : r.y + r.h, r.x : r.x + r.w] = res.mask
     err = 100 * contour_error(res.contour, a.outer) / a.width if res.found else None
-    return err, mask_iou(full, labelled[a.frame].mask)
+    return err, mask_iou(full, labelled[a.frame].mask), _scores(Extractor(calib, corners=None)(frame), a)[0]
 
 
 def main_evaluate(args: argparse.Namespace) -> int:
@@ -92,12 +105,16 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
     labelled = {a.frame: LabelledFrame(str(a.frame), frames[a.frame], a.mask(shape)) for a in anns}
 
     rows, tiles = [], []
-    held = _held_out(frames, anns, labelled, args.margin, args.classifier)
+    mask_corners = []
+    held = _held_out(frames, anns, labelled, args.margin, args.classifier, mask_corners)
     base = _held_out(frames, anns, labelled, args.margin, args.compare_with) if args.compare_with else None
     compare = []
     for k, (a, (res, err)) in enumerate(zip(anns, held)):
-        own_err, own_iou = _own_mask(frames, a, labelled, args.margin, args.classifier)
+        own_err, own_iou, own_mask_corners = _own_mask(frames, a, labelled, args.margin, args.classifier)
         rows.append({"own_mask_error_pct_of_width": own_err, "own_mask_iou": own_iou, "frame": a.frame, "found": res.found, "at_roi_edge": res.at_roi_edge, "error_px": err,
+                     "mask_corners_error_pct_of_width": mask_corners[k][0],
+                     "mask_corners_worst_point_pct_of_width": mask_corners[k][1],
+                     "own_mask_mask_corners_error_pct_of_width": own_mask_corners,
                      "error_pct_of_width": None if err is None else 100 * err / a.width,
                      "worst_point_pct_of_width": None if not res.found else
                      100 * float(point_to_polyline_distance(res.contour, a.outer).max()) / a.width,
@@ -121,7 +138,10 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
                                           f"{a.width:.0f} px lip width)" if err is not None else "lips not found")
               + ("; the lips reach the ROI's edge" if res.at_roi_edge else "")
               + (f"; calibrated on its own mask: {own_err:.1f} %, mask IoU {own_iou:.2f}" if own_err is not None
-                 else "; calibrated on its own mask: not found"))
+                 else "; calibrated on its own mask: not found")
+              + ("" if mask_corners[k][0] is None or mask_corners[k][0] == rows[-1]["error_pct_of_width"] else
+                 f" (corners where the mask ends: {mask_corners[k][0]:.1f} %, worst point {mask_corners[k][1]:.1f} %"
+                 + ("" if own_mask_corners is None else f"; own mask {own_mask_corners:.1f} %") + ")"))
     errs = np.array([r["error_pct_of_width"] for r in rows if r["error_pct_of_width"] is not None])
 
     # The whole clip with thresholds from every annotated frame of one placement.
@@ -155,9 +175,14 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
         e = [r["error_pct_of_width"] for r in rows if r["placement"] == name and r["error_pct_of_width"] is not None]
         w = [r["worst_point_pct_of_width"] for r in rows
              if r["placement"] == name and r["worst_point_pct_of_width"] is not None]
+        mc = [r for r in rows if r["placement"] == name and r["mask_corners_error_pct_of_width"] is not None]
         per_placement[name] = {"frames": sum(r["placement"] == name for r in rows), "found": len(e),
                                "mean": float(np.mean(e)) if e else None, "max": max(e, default=None),
-                               "worst_point": max(w, default=None)}
+                               "worst_point": max(w, default=None),
+                               "mask_corners_mean": float(np.mean([r["mask_corners_error_pct_of_width"] for r in mc]))
+                               if mc else None,
+                               "mask_corners_worst_point": max((r["mask_corners_worst_point_pct_of_width"] for r in mc),
+                                                               default=None)}
     summary = {"held_out": rows,
                "held_out_error_pct_of_width": {"mean": float(errs.mean()) if errs.size else None,
                                                "max": float(errs.max()) if errs.size else None},
@@ -170,8 +195,11 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
                        "outside the calibrated ROI are found wrongly or not at all (the clip is not a head rig)"}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     for name, p in per_placement.items():
-        print(f"  {name}: mean {p['mean']:.1f} %, max {p['max']:.1f} %, worst point {p['worst_point']:.1f} % "
-              f"({p['found']}/{p['frames']} found)" if p["found"] else f"  {name}: lips found in none")
+        print(f"  {name}: mean {p['mean']:.2f} %, max {p['max']:.1f} %, worst point {p['worst_point']:.1f} % "
+              f"({p['found']}/{p['frames']} found)"
+              + (f"; corners where the mask ends: mean {p['mask_corners_mean']:.2f} %, worst point "
+                 f"{p['mask_corners_worst_point']:.1f} %" if p["mask_corners_mean"] is not None else "")
+              if p["found"] else f"  {name}: lips found in none")
     print(f"held-out error: mean {summary['held_out_error_pct_of_width']['mean']:.1f} %, max "
           f"{summary['held_out_error_pct_of_width']['max']:.1f} % of the lip width over {errs.size} frames "
           f"(worst point {summary['held_out_worst_point_pct_of_width']:.1f} %, classifier {args.classifier}); "
