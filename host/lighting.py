@@ -26,6 +26,9 @@ import numpy as np
 
 from lipcap.errors import InputArrayError
 
+from .band_light import (across_profile, band_misfit, band_weights, fit_band_light, harmonic_fill, light_direction,
+                         unmix, upsample_cells)
+
 # Gains this close to 1 leave the pixels untouched: re-quantising a frame for a
 # 1 % change costs accuracy and buys nothing.
 DEADBAND = 0.015
@@ -310,6 +313,34 @@ def cell_means(sub: np.ndarray, skin: np.ndarray, cells: tuple[int, int],
     return out
 
 
+def cell_average(values: np.ndarray, ok: np.ndarray, cells: tuple[int, int],
+                 samples: int = CELL_SAMPLES) -> np.ndarray:
+    """Mean of a per-sample quantity over each cell's ``ok`` samples (as :func:`cell_means`).
+
+    Parameters
+    ----------
+    values : ndarray, shape (sh, sw), float
+    ok : ndarray, shape (sh, sw), bool
+    cells : (cy, cx)
+
+    Returns
+    -------
+    ndarray, shape (cy, cx), float32; NaN where under ``CELL_MIN_SHARE`` of a cell's samples are ok.
+    """
+    sh, sw = values.shape
+    cy, cx = cells
+    k = np.zeros((cy * samples, cx * samples), np.float32)
+    k[:sh, :sw] = ok
+    v = np.zeros((cy * samples, cx * samples), np.float32)
+    v[:sh, :sw] = values
+    v *= k
+    total = cv2.resize(v, (cx, cy), interpolation=cv2.INTER_AREA)
+    share = cv2.resize(k, (cx, cy), interpolation=cv2.INTER_AREA)
+    out = total / np.maximum(share, 1e-6)
+    out[share < CELL_MIN_SHARE] = np.nan
+    return out
+
+
 def fill_cells(values: np.ndarray) -> np.ndarray:
     """NaN cells filled from their measured neighbours (normalised Gaussian convolution, widening).
 
@@ -334,100 +365,6 @@ def fill_cells(values: np.ndarray) -> np.ndarray:
         out[hole] = n[hole] / d[hole][:, None]
         if np.isfinite(out[..., 0]).all():
             break
-    return out
-
-
-def harmonic_fill(values: np.ndarray) -> np.ndarray:
-    """NaN cells filled by the smoothest surface through the measured ones (a membrane: each
-    filled cell the mean of its 4 neighbours, solved exactly).
-
-    Unlike a widening blur, a hole is filled from its nearest measured cells, so a mouth, wider
-    than it is tall, takes the light of the skin above and below it rather than beside it, and
-    light that varies linearly across the hole is filled exactly.
-
-    Parameters
-    ----------
-    values : ndarray, shape (cy, cx), float, NaN where unmeasured
-
-    Returns
-    -------
-    ndarray, shape (cy, cx), float32 (measured cells unchanged; all NaN stays NaN)
-    """
-    out = np.array(values, np.float32)
-    hole = ~np.isfinite(out)
-    n = int(hole.sum())
-    if n == 0 or n == out.size:
-        return out
-    cy, cx = out.shape
-    index = np.full((cy, cx), -1, np.int64)
-    index[hole] = np.arange(n)
-    ys, xs = np.nonzero(hole)
-    A = np.zeros((n, n))
-    b = np.zeros(n)
-    for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-        ny, nx = ys + dy, xs + dx
-        inside = (ny >= 0) & (ny < cy) & (nx >= 0) & (nx < cx)
-        rows, ny, nx = np.nonzero(inside)[0], ny[inside], nx[inside]
-        A[rows, rows] += 1.0  # a cell at the grid's edge averages the neighbours it has
-        j = index[ny, nx]
-        unknown = j >= 0
-        A[rows[unknown], j[unknown]] -= 1.0
-        np.add.at(b, rows[~unknown], out[ny[~unknown], nx[~unknown]])
-    # Every connected hole borders a measured cell (the grid is connected and not all hole), so A
-    # is irreducibly diagonally dominant: non-singular.
-    out[hole] = np.linalg.solve(A, b)
-    return out
-
-
-def straight_light_fill(values: np.ndarray, cell: int = CELL_PX) -> np.ndarray:
-    """NaN cells filled on the assumption that the light's edges are straight across the hole.
-
-    A projector band (or a shadow's edge) is constant along its own direction, which the measured
-    cells show: the dominant direction of the field's gradient (the structure tensor of its
-    differences between measured neighbours) is across the band. The field's profile across it
-    (means of the measured cells in bins of half a cell along that direction) gives each hole cell
-    its value, and what the profile does not explain at the measured cells (light that is not a
-    straight band) is filled in by :func:`harmonic_fill` and added. Without a clear direction the
-    hole is filled by :func:`harmonic_fill` alone.
-
-    Parameters
-    ----------
-    values : ndarray, shape (cy, cx), float, NaN where unmeasured
-    cell : int
-        Cell side, pixels (the cells' spacing in x and y).
-
-    Returns
-    -------
-    ndarray, shape (cy, cx), float32 (measured cells unchanged)
-    """
-    out = np.array(values, np.float32)
-    known = np.isfinite(out)
-    if known.all() or not known.any():
-        return out
-    gx = np.diff(out, axis=1)  # NaN where a neighbour is unmeasured
-    gy = np.diff(out, axis=0)
-    gx = 0.5 * (gx[1:] + gx[:-1])  # both on the cell corners
-    gy = 0.5 * (gy[:, 1:] + gy[:, :-1])
-    ok = np.isfinite(gx) & np.isfinite(gy)
-    gx, gy = gx[ok], gy[ok]
-    jxx, jxy, jyy = float(gx @ gx), float(gx @ gy), float(gy @ gy)
-    # Coherence of the gradient's direction, 0 (none: flat or isotropic) … 1 (one direction).
-    tr = jxx + jyy
-    coherence = math.hypot(jxx - jyy, 2 * jxy) / tr if tr > 1e-6 else 0.0
-    if coherence < 0.5:
-        return harmonic_fill(out)
-    a = 0.5 * math.atan2(2 * jxy, jxx - jyy)  # the gradient's direction: across the band
-    cy, cx = out.shape
-    u = (np.arange(cx) * cell)[None, :] * math.cos(a) + (np.arange(cy) * cell)[:, None] * math.sin(a)
-    b = np.floor((u - u.min()) / (0.5 * cell)).astype(np.int64)
-    count = np.bincount(b[known], minlength=b.max() + 1)
-    total = np.bincount(b[known], weights=out[known], minlength=b.max() + 1)
-    seen = count > 0
-    centres = np.bincount(b[known], weights=u[known], minlength=b.max() + 1)[seen] / count[seen]
-    profile = np.interp(u, centres, total[seen] / count[seen]).astype(np.float32)
-    rest = np.where(known, out - profile, np.nan)
-    filled = profile + harmonic_fill(rest)
-    out[~known] = filled[~known]
     return out
 
 
@@ -479,107 +416,6 @@ def mix_correction(d: np.ndarray, skin: np.ndarray, model: str = "mix",
         return g, np.zeros_like(d), w
     g = 1.0 / (1.0 - w)
     return np.repeat(g[..., None], 3, axis=-1), -(w[..., None] * skin + d) * g[..., None], w
-
-
-def edge_of_cube(anchor: np.ndarray, colour: np.ndarray, margin: float = 8.0) -> np.ndarray:
-    """The point where the ray from ``anchor`` through ``colour`` (both (3,), levels) leaves the
-    displayable cube [0, 255]³: the light's colour when its mix is the weakest that explains the
-    change.
-
-    A channel already within ``margin`` of the face it heads for (skin clipped at 255 in red
-    under bright light), or that the ray hardly moves along (under a tenth of its length), says
-    nothing about where the light's colour lies and is not used; with no channel left,
-    ``colour`` is returned as it is.
-    """
-    v = colour - anchor
-    norm = float(np.linalg.norm(v))
-    if norm < 1e-9:
-        return colour.copy()
-    t = np.inf
-    for k in range(3):
-        if v[k] > 0.1 * norm and anchor[k] < 255.0 - margin:
-            t = min(t, (255.0 - anchor[k]) / v[k])
-        elif v[k] < -0.1 * norm and anchor[k] > margin:
-            t = min(t, -anchor[k] / v[k])
-    return colour.copy() if not math.isfinite(t) else anchor + t * v
-
-
-def fit_band_light(m: np.ndarray, s: np.ndarray, colour: Optional[np.ndarray] = None,
-                   gains: Optional[np.ndarray] = None, iterations: int = 4, w_max: float = 0.95
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One colour of light mixed into the frame by a weight that varies from cell to cell.
-
-    The model of a projector band over a uniform light change: ``m_i = (1 - w_i)·g⊙s_i + w_i·C``
-    for each cell ``i``, with the light's colour ``C`` and the uniform per-channel gains ``g``
-    the frame's (6 unknowns) and a weight ``w_i`` per cell: 3 equations per cell, fitted by
-    alternating least squares (``w`` by projecting each cell's change onto ``C - g⊙s_i``; ``C``
-    and ``g`` per channel given ``w``). Skin alone cannot tell a strong mix towards a pale colour
-    from a weaker one towards a deeper colour on the same line; ``C`` is put where that line
-    leaves the displayable cube (:func:`edge_of_cube`): the weakest mix that explains the change,
-    exact for light with a channel at full scale (saturated or white light), and never more than
-    the true mix, so the inverse never stretches the lips' contrast beyond the original.
-
-    Parameters
-    ----------
-    m : ndarray, shape (n, 3)
-        Measured skin colour per cell (B, G, R levels).
-    s : ndarray, shape (n, 3)
-        The calibration's skin colour in the same cells.
-    colour : ndarray, shape (3,), optional
-        The light's colour to start from (the previous frames'); else found from the change.
-    gains : ndarray, shape (3,), optional
-        Uniform gains to start from; else the median ratio ``m / s``.
-    iterations : int
-    w_max : float
-        Largest weight fitted.
-
-    Returns
-    -------
-    g : ndarray, shape (3,)
-    C : ndarray, shape (3,)
-    w : ndarray, shape (n,), in [0, w_max]
-    """
-    m = np.asarray(m, np.float64)
-    s = np.asarray(s, np.float64)
-    ratio = m / np.maximum(s, 1.0)
-    g = _column_medians(ratio) if gains is None else np.asarray(gains, np.float64)
-    if colour is None:
-        # The direction of the change of the most changed cells gives the colour's line.
-        r = m - g * s
-        big = np.linalg.norm(r, axis=1)
-        top = big >= np.percentile(big, 75)
-        C = edge_of_cube(g * s.mean(axis=0), g * s.mean(axis=0) + r[top].mean(axis=0))
-    else:
-        C = np.asarray(colour, np.float64)
-    for _ in range(iterations):
-        w = band_weights(m, s, g, C, w_max)
-        # The uniform gains from the less lit half of the cells alone (their median ratio): fitted
-        # jointly with the band, a darker light everywhere and a stronger mix trade off.
-        g = _column_medians(ratio[w <= np.partition(w, len(w) // 2)[len(w) // 2]])
-        # Given w and g, per channel k: m_ik - (1 - w_i)·g_k·s_ik = w_i·C_k.
-        ww = float(w @ w)
-        if ww < 1e-4:  # hardly any light mixed in: the gains alone
-            break
-        C = edge_of_cube(g * s.mean(axis=0), w @ (m - (1.0 - w)[:, None] * (g * s)) / ww)
-    return g, C, band_weights(m, s, g, C, w_max)
-
-
-def _column_medians(x: np.ndarray) -> np.ndarray:
-    """Per-column (upper) median of an (n, k) array, n >= 1 (np.median's checks cost more here)."""
-    return np.partition(x, len(x) // 2, axis=0)[len(x) // 2]
-
-
-def band_weights(m: np.ndarray, s: np.ndarray, g: np.ndarray, C: np.ndarray, w_max: float = 0.95) -> np.ndarray:
-    """Least-squares weights ``w_i`` (n,) of ``m_i = (1 - w_i)·g⊙s_i + w_i·C`` for given ``g``, ``C``
-    (see :func:`fit_band_light`; ``m``, ``s`` (n, 3)), clipped to [0, ``w_max``]."""
-    gs = g * s
-    v = C - gs
-    return np.clip(np.einsum("ij,ij->i", m - gs, v) / np.maximum(np.einsum("ij,ij->i", v, v), 1e-6), 0.0, w_max)
-
-
-def band_misfit(m: np.ndarray, s: np.ndarray, g: np.ndarray, C: np.ndarray, w: np.ndarray) -> float:
-    """Sum over cells and channels of the squared misfit of ``m ≈ (1 - w)·g⊙s + w·C`` (levels²)."""
-    return float(np.sum((m - (1.0 - w)[:, None] * (g * s) - w[:, None] * C) ** 2))
 
 
 @dataclass(frozen=True)
@@ -656,6 +492,15 @@ class LocalLightingAdapter:
         self._skin = reference_skin(self.reference, shape)
         self._cells = self._skin.shape[:2]
         self._strips = band_mask(shape, self.reference.band)[s // 2 :: s, s // 2 :: s]
+        h, w = shape
+        ys, xs = np.mgrid[s // 2 : h : s, s // 2 : w : s].astype(np.float32)
+        self._sample_x, self._sample_y = xs, ys
+        self._sample_skin = reference_skin_at(self.reference, shape, xs, ys)
+        py, px = np.mgrid[0:h, 0:w].astype(np.float32)
+        self._pixel_x, self._pixel_y = px, py
+        cy, cx = self._cells
+        gy, gx = np.mgrid[0:cy, 0:cx].astype(np.float32) * CELL_PX + 0.5 * (CELL_PX - 1)
+        self._cell_x, self._cell_y = gx, gy
 
     def skin_samples(self, lips: Optional[np.ndarray], seen: Optional[np.ndarray] = None) -> np.ndarray:
         """Which samples of the cell grid are skin: outside the dilated mouth (the lip samples of
@@ -756,9 +601,11 @@ class LocalLightingAdapter:
 
     def _band(self, crop: np.ndarray, d: np.ndarray, seen: np.ndarray, spread: float,
               t: Optional[float]) -> np.ndarray:
-        """The "band" model: one colour of light for the frame, mixed in by a weight per cell
-        (:func:`fit_band_light` on the measured cells), undone exactly, ``(out - w·C) / (1 - w)``:
-        the crop under the frame's uniform light, which the global gains then take back."""
+        """The "band" model (:mod:`lipcap.host.band_light`): one colour of light for the frame and
+        the uniform gains fitted over the measured cells, the mix weight per skin sample, its
+        profile across the light's direction for every pixel, undone exactly,
+        ``(out - w·C) / (1 - w)``: the crop under the frame's uniform light, which the global
+        gains then take back."""
         known = np.isfinite(d[..., 0])
         s = self._skin[known].astype(np.float64)
         m = d[known] + s
@@ -782,26 +629,66 @@ class LocalLightingAdapter:
         else:
             self._colour = (info * C, info) if info > 0 else None
         self._g, self._t = g, t
-        cy, cx = self._cells
-        wf = np.full((cy, cx, 1), np.nan, np.float32)
-        wf[known, 0] = w
-        wf = straight_light_fill(wf[..., 0])  # the mouth's cells from the skin around them
-        self.weights = wf
+        wf = np.full(self._cells, np.nan, np.float32)
+        wf[known] = w
         # Strength judged on the 3x3 average of measured cells (one cell with teeth taken for skin
         # must not decide it).
         kn = known.astype(np.float32)
         wm = cv2.blur(np.where(known, wf, 0), (3, 3), borderType=cv2.BORDER_REPLICATE)
         wm = wm / np.maximum(cv2.blur(kn, (3, 3), borderType=cv2.BORDER_REPLICATE), 1e-6)
         max_mix = float(wm[seen].max())
+        w_px, w_cells = self._band_weights(wf, g, C)
+        self.weights = w_cells
         Cf = np.asarray(C, np.float32)
-        field = (1.0 - wf)[..., None] * (np.asarray(g, np.float32) * self._skin) + wf[..., None] * Cf
+        field = (1.0 - w_cells)[..., None] * (np.asarray(g, np.float32) * self._skin) + w_cells[..., None] * Cf
         residual = self.residual(field - self._skin)
         ref = self.reference
         uncorrectable = ((ref.local_mix_max > 0 and max_mix > ref.local_mix_max)
                          or max_mix > 1.0 - 1.0 / ref.gain_max  # the inverse's gain 1/(1-w)
                          or (ref.local_residual_max > 0 and residual > ref.local_residual_max))
         self.fit = LocalFit(True, bool(uncorrectable), spread, max_mix, residual)
-        return unmix(crop, wf, Cf)
+        return unmix(crop, w_px, Cf)
+
+    def _band_weights(self, wf: np.ndarray, g: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The mix weight of every pixel (h, w) and of every cell (cy, cx), from the measured
+        cells' weights ``wf`` (NaN in the mouth) and the skin samples of the last measurement."""
+        ok = self._skin_ok
+        a = light_direction(wf)
+        profile = None
+        if a is not None:
+            # Each skin sample's own weight, and the band's profile across its direction: sharper
+            # than the cells (a sample every 3 px), and the same along the band, so it reaches
+            # into the mouth.
+            ws = band_weights(self._sub.astype(np.float32), self._sample_skin, g.astype(np.float32),
+                              C.astype(np.float32))
+            ca, sa = math.cos(a), math.sin(a)
+            us = self._sample_x * ca + self._sample_y * sa
+            profile = across_profile(us[ok], ws[ok], float(CELL_PX // CELL_SAMPLES))
+        if profile is None:  # no clear direction (or hardly any skin): the cells, filled smoothly
+            w_cells = harmonic_fill(wf)
+            return np.clip(upsample_cells(w_cells, self._shape, CELL_PX), 0.0, 0.95), w_cells
+        along = np.interp(us, *profile).astype(np.float32)
+        # What the profile does not explain (light that is not a straight band), per cell, filled
+        # smoothly over the mouth.
+        rest = cell_average(ws - along, ok, self._cells)
+        rest = harmonic_fill(rest)
+        w_px = np.interp(self._pixel_x * ca + self._pixel_y * sa, *profile).astype(np.float32)
+        w_px += upsample_cells(rest, self._shape, CELL_PX)
+        w_cells = np.clip(np.interp(self._cell_x * ca + self._cell_y * sa, *profile) + rest, 0.0, 0.95)
+        return np.clip(w_px, 0.0, 0.95), w_cells.astype(np.float32)
+
+
+def reference_skin_at(reference: LightingReference, shape: tuple[int, int], xs: np.ndarray,
+                      ys: np.ndarray) -> np.ndarray:
+    """The calibration's skin colour at pixel positions ``xs``, ``ys`` (any shape, same) of an
+    ``(h, w)`` crop, shape ``xs.shape + (3,)``, float32."""
+    h, w = shape
+    if not reference.skin_poly:
+        return np.broadcast_to(np.asarray(reference.skin_bgr, np.float32), xs.shape + (3,)).copy()
+    coef = np.asarray(reference.skin_poly, np.float64).reshape(3, 6)
+    x = np.asarray(xs, np.float64) / max(w - 1, 1) * 2 - 1
+    y = np.asarray(ys, np.float64) / max(h - 1, 1) * 2 - 1
+    return (quad_basis(x, y) @ coef.T).astype(np.float32)
 
 
 def reference_skin(reference: LightingReference, shape: tuple[int, int]) -> np.ndarray:
@@ -837,44 +724,6 @@ def apply_field(crop: np.ndarray, G: np.ndarray | None, B: np.ndarray, cell: int
     g = cv2.resize(np.ascontiguousarray(G, np.float32), size, interpolation=cv2.INTER_LINEAR)[:h, :w]
     out = cv2.multiply(crop, g, dtype=cv2.CV_32F)
     return cv2.add(out, b, dtype=cv2.CV_8U)
-
-
-def unmix(crop: np.ndarray, w: np.ndarray, colour: np.ndarray, cell: int = CELL_PX) -> np.ndarray:
-    """``(crop - w·colour) / (1 - w)``: the inverse of mixing each pixel towards ``colour`` by ``w``,
-    with the per-cell weights interpolated bilinearly between cell centres.
-
-    Parameters
-    ----------
-    crop : ndarray, shape (h, w, 3), uint8 BGR
-    w : ndarray, shape (ceil(h/cell), ceil(w/cell)), float, in [0, 1)
-        Weight at each cell's centre.
-    colour : ndarray, shape (3,)
-        B, G, R of the light.
-
-    Returns
-    -------
-    ndarray, shape (h, w, 3), uint8 (rounded, clipped; pixels more than a cell from any cell with a
-    weight above 0.002 are copied unchanged)
-    """
-    h, wd = crop.shape[:2]
-    lit = w > 0.002
-    if not lit.any():
-        return crop
-    # Only the cells within one of a lit cell: beyond, the interpolated weight is nil.
-    rows, cols = np.nonzero(lit.any(axis=1))[0], np.nonzero(lit.any(axis=0))[0]
-    r0, r1 = max(rows[0] - 1, 0), min(rows[-1] + 2, w.shape[0])
-    c0, c1 = max(cols[0] - 1, 0), min(cols[-1] + 2, w.shape[1])
-    y0, y1, x0, x1 = r0 * cell, min(r1 * cell, h), c0 * cell, min(c1 * cell, wd)
-    sub = np.ascontiguousarray(w[r0:r1, c0:c1], np.float32)
-    # cv2.resize puts source sample j at the centre of output cell j (edges replicated).
-    wpx = cv2.resize(sub, ((c1 - c0) * cell, (r1 - r0) * cell), interpolation=cv2.INTER_LINEAR)[: y1 - y0, : x1 - x0]
-    inv = 1.0 / (1.0 - wpx)
-    part = crop[y0:y1, x0:x1].astype(np.float32)
-    part -= wpx[..., None] * np.asarray(colour, np.float32)
-    part *= inv[..., None]
-    out = crop.copy()
-    out[y0:y1, x0:x1] = np.clip(part + 0.5, 0.0, 255.0).astype(np.uint8)
-    return out
 
 
 class LightingCorrection:
