@@ -15,6 +15,7 @@ import collections
 import errno
 import logging
 import os
+import select
 import threading
 import time
 from pathlib import Path
@@ -324,22 +325,77 @@ class Receiver(_Reconnecting):
 
     ``on_message(msg, received_monotonic_ns)`` runs in the reader thread.
     Decoding statistics are in :attr:`decoder` (``decoder.stats``).
+
+    With ``in_caller``, a device or pty port is read by the caller instead, through :meth:`poll`
+    (``on_message`` is then not called for it): a loop that waits for the next pose anyway wakes
+    once when it arrives instead of twice (the reader thread, then the loop), and each wake-up on
+    a loaded machine can wait for a core. The thread still opens the port and reopens it after a
+    loss; ``socket://`` and ``loop://`` ports are read by the thread as before
+    (:attr:`caller_reads` says which).
     """
 
     def __init__(self, url: str, on_message: Callable[[Message, int], None],
                  baudrate: int = DEFAULT_BAUD, on_event: EventCallback | None = None,
-                 backoff: tuple[float, float] = (0.05, 2.0)) -> None:
+                 backoff: tuple[float, float] = (0.05, 2.0), in_caller: bool = False) -> None:
         super().__init__(url, baudrate, on_event, backoff, "lipcap-link-receiver")
         self._on_message = on_message
         self.decoder = Decoder()
+        self._in_caller = in_caller
+        self._decode_lock = threading.Lock()  # the caller decodes, the thread resets on reconnect
+        self._caller_port = threading.Event()  # set while the caller reads the open port
+
+    @property
+    def caller_reads(self) -> bool:
+        """True while the open port is read by :meth:`poll`, not by the thread."""
+        return self._caller_port.is_set()
 
     def _on_connect(self) -> None:
-        self.decoder.reset_sequence()
+        with self._decode_lock:
+            self.decoder.reset_sequence()
+
+    def poll(self, timeout: float) -> list[tuple[Message, int]]:
+        """Wait up to ``timeout`` s for bytes, then read all that has come and decode it: the
+        messages with their receive time (``time.monotonic_ns``). A failing port is handed to the
+        thread to reopen. Returns at once with nothing when the caller does not read the port
+        (not ``in_caller``, not connected, or a port the thread reads)."""
+        port = self.port
+        fd = getattr(port, "fd", None)
+        if not self._caller_port.is_set() or not isinstance(fd, int):
+            return []
+        chunks = []
+        try:
+            wait = max(timeout, 0.0)
+            while select.select([fd], [], [], wait)[0]:
+                chunk = os.read(fd, 4096)
+                if not chunk:  # readable yet empty: the other end has gone (as pyserial judges it)
+                    raise OSError(errno.EIO, "the port returned no data after reporting data")
+                chunks.append(chunk)
+                wait = 0.0
+                if len(chunks) >= 16:  # a backlog: decode it now, the rest next time
+                    break
+        except BlockingIOError:
+            pass
+        except (OSError, ValueError) as exc:  # EIO: the cable went; ValueError/EBADF: closed under us
+            if self.port is port:
+                self._lose(exc)
+        if not chunks:
+            return []
+        now = time.monotonic_ns()
+        with self._decode_lock:
+            return [(m, now) for m in self.decoder.feed(b"".join(chunks))]
 
     def _run(self) -> None:
         while not self._stop.is_set():
             if self.port is None and not self._connect():
                 return
+            port = self.port
+            if self._in_caller and isinstance(getattr(port, "fd", None), int):
+                # The caller reads (poll); this thread reopens the port once it is lost.
+                self._caller_port.set()
+                while not self._stop.is_set() and self.port is port:
+                    self.lost.wait(0.1)
+                self._caller_port.clear()
+                continue
             try:
                 chunk = self.port.read(max(1, self.port.in_waiting))
             except (serial.SerialException, OSError, TypeError) as exc:

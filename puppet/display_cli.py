@@ -32,10 +32,12 @@ class LiveState:
     """Messages from the reader thread, applied in the render loop."""
 
     def __init__(self, character: Character, url: str, baud: int, hold_s: float = 0.5,
-                 ease_s: float = 0.25) -> None:
+                 ease_s: float = 0.25, read_in_loop: bool = False) -> None:
         self.follower = PoseFollower(character, hold_s=hold_s, signal_timeout_s=hold_s, ease_tau_s=ease_s)
         self._queue: queue.Queue = queue.Queue(maxsize=1000)
-        self.receiver = Receiver(url, self._on_message, baudrate=baud,
+        # read_in_loop: the render loop reads a device/pty link itself (wait(), step()), one wake-up
+        # per pose instead of two (see Receiver's in_caller)
+        self.receiver = Receiver(url, self._on_message, baudrate=baud, in_caller=read_in_loop,
                                  on_event=lambda k, d: print(f"lipcap display: link {k}: {d}", file=sys.stderr))
         self.shown = 0
         self.arrived = threading.Event()  # set on each message: a low-latency loop renders at once
@@ -50,10 +52,20 @@ class LiveState:
             self._queue.put_nowait((msg, t_ns))
         self.arrived.set()
 
+    def wait(self, timeout: float) -> None:
+        """Until a message arrives (or ``timeout`` seconds): a low-latency loop draws then."""
+        if self.receiver.caller_reads:
+            for msg, t_ns in self.receiver.poll(timeout):
+                self._on_message(msg, t_ns)
+        else:
+            self.arrived.wait(timeout)
+
     def step(self, now: float):
         """Apply every waiting message, advance the pose to ``now``; returns (pose, latest arrival ns).
         ``capture_us`` is then the newest COEFFS capture timestamp applied (None if none)."""
         self.receiver.check_not_taken()  # another display holds the port: end, do not split its bytes
+        for msg, t_ns in self.receiver.poll(0.0):  # what came since (when this loop reads the port)
+            self._on_message(msg, t_ns)
         latest = None
         self.capture_us = self.received_ns = None
         self.arrived.clear()
@@ -138,7 +150,7 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
             frame += 1
             if args.pace == "message":
                 # Draw as soon as a pose arrives, else at --fps (easing, "no signal").
-                state.arrived.wait(1.0 / args.fps)
+                state.wait(1.0 / args.fps)
             else:
                 # Render at the display rate: wait for the next frame time.
                 delay = start + frame / args.fps - time.monotonic()
@@ -169,7 +181,8 @@ def run_window(args, character, state: LiveState, stop: threading.Event) -> int:
 
 def main_display(args: argparse.Namespace) -> int:
     character = Character.load(args.character or default_character_path())
-    state = LiveState(character, args.link, args.baud, hold_s=args.hold, ease_s=args.ease)
+    state = LiveState(character, args.link, args.baud, hold_s=args.hold, ease_s=args.ease,
+                      read_in_loop=bool(args.headless and args.pace == "message"))
     stop = _stop_event()
     state.receiver.start()
     try:

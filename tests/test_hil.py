@@ -225,6 +225,34 @@ def test_bench_e2e_reports_what_it_measured(models, tmp_path, capsys):
     assert fig["cpus"] >= 1 and set(fig["load_average"]) == {"start", "end"}
     assert fig["cpu_ms_per_frame_total"] == pytest.approx(
         fig["run_process"]["cpu_ms_per_frame"] + fig["display_process"]["cpu_ms_per_frame"], abs=2e-3)
+    # Where the time went, per pose, from the cable's trace; the dog's pose went as a 23-byte
+    # COEFFS16 without lip coefficients (was 39 bytes)
+    bd = fig["breakdown"]
+    assert bd["bytes_per_frame"] == 23 and bd["poses"] > 100 and "where it goes, per pose" in printed
+    for q in bd["parts_ms"].values():
+        assert q["p50"] <= q["p99"] <= q["max"]
+    assert bd["parts_ms"]["cable (paced) + display's reader"]["p50"] >= 23 * 10e3 / 115200 - 0.05
+
+
+def test_lip_coefficients_and_float32_frames_on_the_cable_when_asked(models, tmp_path):
+    """lipcap run --link-lip --link-float32 sends what it sent before COEFFS16 (39-byte COEFFS with
+    the 3 lip coefficients after the dog's 2): the cable carries them, the display animates from
+    them as from COEFFS16."""
+    from lipcap.link.codec import COEFFS, Decoder
+
+    out = run_chain(models, tmp_path, bundled_recording(), run_args=["--link-lip", "--link-float32"],
+                    display_args=["--fps", "20", "--size", "160x120"], trace_link=True, timeout_s=300)
+    dec = Decoder()
+    sent = [m for from_run, _, _, data in out.link_trace if from_run for m in dec.feed(data)]
+    poses = [m for m in sent if m.type == COEFFS]
+    assert len(poses) == 120 and dec.stats.by_type.get("COEFFS16", 0) == 0 and dec.stats.dropped == 0
+    assert all(len(m.character) == 2 and len(m.lip) == 3 for m in poses)
+    hello = next(m for m in sent if m.type_name == "HELLO")
+    assert (hello.n_character, hello.n_lip) == (2, 3)
+    for m, line in zip(poses, out.run_lines):  # the run's own figures, to float32
+        assert m.lip == pytest.approx(line["coefficients"], abs=1e-5)
+        assert m.character == pytest.approx(line["character"], abs=1e-5)
+    assert count_state(out.display_log, "tracking") > 50
 
 
 def test_closing_the_display_stops_a_looping_run_cleanly(models, tmp_path):

@@ -322,3 +322,49 @@ def test_the_rest_of_a_pose_written_in_part_goes_next(monkeypatch):
         rx.stop()
     assert [(m.type, m.seq) for m in got] == [(COEFFS, 5), (STATUS, 6)]
     assert got[0].character == (1.5, -2.0) and rx.decoder.stats.dropped == 0
+
+
+def test_a_receiver_read_by_its_caller_gets_every_pose_and_survives_replug():
+    """Receiver(in_caller=True), as the headless display's render loop uses it: the loop's
+    poll() reads and decodes the pty itself (on_message is not called), a pulled cable is found by
+    the poll and reopened by the receiver's thread, and poses flow through poll() again after."""
+    q, called = queue.Queue(), []
+    stop = threading.Event()
+    with VirtualSerialPair(115200) as pair:
+        rx = Receiver(pair.b_path, lambda m, t: called.append(m), backoff=(0.02, 0.2), in_caller=True).start()
+        tx = Sender(pair.a_path, backoff=(0.02, 0.2)).start()
+
+        def render_loop():  # what run_headless does between frames
+            while not stop.is_set():
+                for m, t in rx.poll(0.05):
+                    q.put((m, t))
+
+        loop = threading.Thread(target=render_loop, daemon=True)
+        loop.start()
+        try:
+            assert tx.connected.wait(5) and rx.connected.wait(5)
+            deadline = time.monotonic() + 5
+            while not rx.caller_reads and time.monotonic() < deadline:
+                rx.connected.wait(0.01)
+            assert rx.caller_reads
+            r0 = tx.replaced
+            _stream(tx, 1, 30, 60.0)
+            before = _drain(q, 30, 3.0)
+            _assert_all_but_replaced([m.seq for m, _ in before], 1, 30, tx.replaced - r0)
+            assert all(t <= time.monotonic_ns() for _, t in before)
+            pair.unplug()
+            assert rx.lost.wait(5)  # found by the loop's poll
+            pair.replug()
+            assert rx.connected.wait(5) and tx.connected.wait(5)
+            tx.send(coeffs(100, 0, [0.0]))  # the sender may only now find the old port gone
+            assert tx.connected.wait(5)
+            r1 = tx.replaced
+            _stream(tx, 400, 30, 60.0)
+            after = [m for m, _ in _drain(q, 31, 3.0) if m.seq >= 400]
+        finally:
+            stop.set()
+            loop.join(2)
+            tx.stop()
+            rx.stop()
+    _assert_all_but_replaced([m.seq for m in after], 400, 30, tx.replaced - r1)
+    assert rx.reconnects >= 1 and called == []
