@@ -355,7 +355,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
                     "calibrated on the bundled recording first)")
     e2.add_argument("--compare", action="store_true",
                     help="alternate runs of the chain as it was before COEFFS16 (float32 COEFFS with the lip "
-                    "coefficients, llvmpipe threaded) and as it is now; --rounds of each")
+                    "coefficients, llvmpipe threaded, a reader thread in the display) and as it is now; "
+                    "--rounds of each")
     e2.add_argument("--rounds", type=argtypes.count, default=3, help="with --compare: runs of each (default 3)")
     e2.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     e2.set_defaults(func=_run("lipcap.bench_e2e", "main_bench_e2e"))
