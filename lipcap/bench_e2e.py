@@ -141,12 +141,13 @@ def measure(out, warmup_s: float) -> dict:
 
 # What ``--compare`` runs beside today's chain: the link and display as they were before COEFFS16
 # (float32 COEFFS carrying the 3 lip coefficients too, 39 bytes at 2 + 3; llvmpipe's raster
-# threads, one per CPU, its default).
+# threads, one per CPU, its default; a reader thread handing each pose to the render loop).
 BEFORE_RUN_ARGS = ("--link-float32", "--link-lip")
+BEFORE = "float32 COEFFS with lip coefficients, llvmpipe threaded, reader thread"
 
 
 def _before_display_env() -> dict:
-    return {"LP_NUM_THREADS": str(min(os.cpu_count() or 1, 16))}
+    return {"LP_NUM_THREADS": str(min(os.cpu_count() or 1, 16)), "LIPCAP_DISPLAY_READER": "thread"}
 
 
 def _one_chain(rec, models: Path, workdir: Path, args, before: bool, tick) -> dict:
@@ -203,7 +204,7 @@ def main_bench_e2e(args: argparse.Namespace) -> int:
         return 0
     for fig in runs:
         print(f"--- round {runs.index(fig) // 2 + 1}, {fig['variant']}"
-              + (" (float32 COEFFS with lip coefficients, llvmpipe threaded)" if fig["variant"] == "before" else ""))
+              + (f" ({BEFORE})" if fig["variant"] == "before" else ""))
         _report(fig)
     summary = _compare_summary(runs)
     if args.json:

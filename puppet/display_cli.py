@@ -181,8 +181,9 @@ def run_window(args, character, state: LiveState, stop: threading.Event) -> int:
 
 def main_display(args: argparse.Namespace) -> int:
     character = Character.load(args.character or default_character_path())
-    state = LiveState(character, args.link, args.baud, hold_s=args.hold, ease_s=args.ease,
-                      read_in_loop=bool(args.headless and args.pace == "message"))
+    # LIPCAP_DISPLAY_READER=thread: the reader thread of before (for lipcap bench e2e --compare)
+    in_loop = args.headless and args.pace == "message" and os.environ.get("LIPCAP_DISPLAY_READER") != "thread"
+    state = LiveState(character, args.link, args.baud, hold_s=args.hold, ease_s=args.ease, read_in_loop=in_loop)
     stop = _stop_event()
     state.receiver.start()
     try:
