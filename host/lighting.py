@@ -26,8 +26,8 @@ import numpy as np
 
 from lipcap.errors import InputArrayError
 
-from .band_light import (across_profile, band_misfit, band_weights, fit_band_light, harmonic_fill, light_direction,
-                         unmix, upsample_cells)
+from . import band_kernels as kernels
+from .band_light import across_profile, band_weights, light_direction, upsample_cells
 
 # Gains this close to 1 leave the pixels untouched: re-quantising a frame for a
 # 1 % change costs accuracy and buys nothing.
@@ -261,6 +261,8 @@ LOCAL_MODELS = ("band", "offset", "gain", "mix")
 #: and forgotten after this long without a band.
 BAND_COLOUR_TAU_S = 1.0
 BAND_MEMORY_S = 30.0
+#: Weight (per cell) of what the band's profile does not explain taken as the skin's own scatter.
+REST_SHRINK = 0.02
 
 
 def quad_basis(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -496,8 +498,6 @@ class LocalLightingAdapter:
         ys, xs = np.mgrid[s // 2 : h : s, s // 2 : w : s].astype(np.float32)
         self._sample_x, self._sample_y = xs, ys
         self._sample_skin = reference_skin_at(self.reference, shape, xs, ys)
-        py, px = np.mgrid[0:h, 0:w].astype(np.float32)
-        self._pixel_x, self._pixel_y = px, py
         cy, cx = self._cells
         gy, gx = np.mgrid[0:cy, 0:cx].astype(np.float32) * CELL_PX + 0.5 * (CELL_PX - 1)
         self._cell_x, self._cell_y = gx, gy
@@ -613,10 +613,11 @@ class LocalLightingAdapter:
         # was seen, each by how much it tells (sum of w² |C - g·s|²: hardly at all at the ROI's edge).
         state = self._colour
         recent = state is not None and t is not None and self._t is not None and 0 < t - self._t < BAND_MEMORY_S
-        g, C, w = fit_band_light(m, s)
+        none = np.zeros(3)
+        g, C, w = kernels.fit_band(m, s, none, none, False, 4, 0.95)  # band_light.fit_band_light, compiled
         if recent:  # from the colour seen before too: the better fit of the two
-            fit = fit_band_light(m, s, state[0] / state[1], self._g)
-            if band_misfit(m, s, *fit) < band_misfit(m, s, g, C, w):
+            fit = kernels.fit_band(m, s, state[0] / state[1], self._g, True, 4, 0.95)
+            if kernels.misfit(m, s, *fit) < kernels.misfit(m, s, g, C, w):
                 g, C, w = fit
         info = float(np.sum(w * w * np.sum((C - g * s) ** 2, axis=1)))
         if recent and self.colour_time_constant_s > 0:
@@ -637,7 +638,7 @@ class LocalLightingAdapter:
         wm = cv2.blur(np.where(known, wf, 0), (3, 3), borderType=cv2.BORDER_REPLICATE)
         wm = wm / np.maximum(cv2.blur(kn, (3, 3), borderType=cv2.BORDER_REPLICATE), 1e-6)
         max_mix = float(wm[seen].max())
-        w_px, w_cells = self._band_weights(wf, g, C)
+        unmixed, w_cells = self._band_unmix(crop, wf, g, C)
         self.weights = w_cells
         Cf = np.asarray(C, np.float32)
         field = (1.0 - w_cells)[..., None] * (np.asarray(g, np.float32) * self._skin) + w_cells[..., None] * Cf
@@ -647,11 +648,13 @@ class LocalLightingAdapter:
                          or max_mix > 1.0 - 1.0 / ref.gain_max  # the inverse's gain 1/(1-w)
                          or (ref.local_residual_max > 0 and residual > ref.local_residual_max))
         self.fit = LocalFit(True, bool(uncorrectable), spread, max_mix, residual)
-        return unmix(crop, w_px, Cf)
+        return unmixed
 
-    def _band_weights(self, wf: np.ndarray, g: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The mix weight of every pixel (h, w) and of every cell (cy, cx), from the measured
-        cells' weights ``wf`` (NaN in the mouth) and the skin samples of the last measurement."""
+    def _band_unmix(self, crop: np.ndarray, wf: np.ndarray, g: np.ndarray, C: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """The crop unmixed with the weight of every pixel, and the weight of every cell (cy, cx),
+        from the measured cells' weights ``wf`` (NaN in the mouth) and the skin samples of the last
+        measurement."""
         ok = self._skin_ok
         a = light_direction(wf)
         profile = None
@@ -659,23 +662,30 @@ class LocalLightingAdapter:
             # Each skin sample's own weight, and the band's profile across its direction: sharper
             # than the cells (a sample every 3 px), and the same along the band, so it reaches
             # into the mouth.
-            ws = band_weights(self._sub.astype(np.float32), self._sample_skin, g.astype(np.float32),
-                              C.astype(np.float32))
+            ws = kernels.sample_weights(self._sub, self._sample_skin, g, C, 0.95)  # band_light.band_weights
             ca, sa = math.cos(a), math.sin(a)
             us = self._sample_x * ca + self._sample_y * sa
             profile = across_profile(us[ok], ws[ok], float(CELL_PX // CELL_SAMPLES))
         if profile is None:  # no clear direction (or hardly any skin): the cells, filled smoothly
-            w_cells = harmonic_fill(wf)
-            return np.clip(upsample_cells(w_cells, self._shape, CELL_PX), 0.0, 0.95), w_cells
+            w_cells = kernels.membrane_fill(wf)  # band_light.harmonic_fill, iterated
+            w_px = upsample_cells(w_cells, self._shape, CELL_PX)
+            out = kernels.unmix_pixels(np.ascontiguousarray(crop), np.ascontiguousarray(w_px), C, 0.95, 0.002)
+            return out, w_cells  # band_light.unmix, compiled (contiguous arrays: a view would cost 3x)
         along = np.interp(us, *profile).astype(np.float32)
         # What the profile does not explain (light that is not a straight band), per cell, filled
         # smoothly over the mouth.
         rest = cell_average(ws - along, ok, self._cells)
-        rest = harmonic_fill(rest)
-        w_px = np.interp(self._pixel_x * ca + self._pixel_y * sa, *profile).astype(np.float32)
-        w_px += upsample_cells(rest, self._shape, CELL_PX)
+        # Less the skin's own scatter about the profile (a few hundredths on a straight band):
+        # it would only add noise where there is no light.
+        rest = np.sign(rest) * np.maximum(np.abs(rest) - REST_SHRINK, 0.0)
+        rest = kernels.membrane_fill(rest.astype(np.float32))
         w_cells = np.clip(np.interp(self._cell_x * ca + self._cell_y * sa, *profile) + rest, 0.0, 0.95)
-        return np.clip(w_px, 0.0, 0.95), w_cells.astype(np.float32)
+        if ca < 0:  # the same direction the other way round: u must grow along a row for the kernel
+            ca, sa, profile = -ca, -sa, (-profile[0][::-1], profile[1][::-1])
+        # band_light.unmix with np.interp(u of each pixel, *profile) + rest, compiled
+        out = kernels.unmix_band(np.ascontiguousarray(crop), np.ascontiguousarray(upsample_cells(rest, self._shape, CELL_PX)),
+                                 np.ascontiguousarray(profile[0]), np.ascontiguousarray(profile[1]), ca, sa, C, 0.95, 0.002)
+        return out, w_cells.astype(np.float32)
 
 
 def reference_skin_at(reference: LightingReference, shape: tuple[int, int], xs: np.ndarray,
