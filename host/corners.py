@@ -88,10 +88,10 @@ def _walk(luma, x, top, bottom, side, start_inside, max_reach):
     width = x[c - 1] - x[0]
     inside = min(max(3, round(start_inside * width)), c)
     reach = max(4, round(max_reach * width))
-    # Rows the valley may start in: between the end columns' upper and lower edges (the end
-    # column itself may hold one lip only, the other ending a few columns further in).
+    # Rows the valley may start in: between the upper and lower edges of twice as many end
+    # columns (the start column itself may hold one lip only, the other ending further in).
     lo, hi = 1 << 30, -(1 << 30)
-    for k in range(inside):
+    for k in range(min(2 * inside, c)):
         i = k if side < 0 else c - 1 - k
         lo = min(lo, int(np.floor(top[i])))
         hi = max(hi, int(np.ceil(bottom[i])))
