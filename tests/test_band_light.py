@@ -50,7 +50,7 @@ def test_fit_recovers_a_saturated_colour_the_gains_and_the_weights(colour):
     err = np.abs(wf - w)
     assert err.max() < 4.5 * sigma + 0.005 and np.median(err) < 1.5 * sigma, (err.max(), np.median(err), sigma)
     # Started from the colour of earlier frames, it ends in the same place.
-    g2, C2, w2 = fit_band_light(m, s, colour=Cf + 10, gains=gf)
+    _, C2, _ = fit_band_light(m, s, colour=Cf + 10, gains=gf)
     np.testing.assert_allclose(C2, Cf, atol=2.0)
     assert band_misfit(m, s, gf, Cf, wf) < 0.5 * band_misfit(m, s, gf, Cf, np.zeros_like(wf))
 
@@ -62,7 +62,7 @@ def test_fit_of_a_pale_colour_never_overstates_the_mix():
     s, w = cells(seed=2)
     C = np.array([150.0, 200.0, 150.0])  # no channel at full scale
     m = mixed(s, np.ones(3), C, w)
-    g, Cf, wf = fit_band_light(m, s)
+    _, Cf, wf = fit_band_light(m, s)
     assert np.all(wf <= w + 0.01) and wf[w > 0.2].min() > 0.2 * w[w > 0.2].min()
     assert np.isclose(Cf.max(), 255.0) or np.isclose(Cf.min(), 0.0)
 
