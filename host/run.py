@@ -258,8 +258,10 @@ def main_run(args: argparse.Namespace) -> int:
             t6 = time.perf_counter()
             if sender is None or sender.connected.is_set():  # no capture→sent over a link that is not up
                 e2e.add((time.monotonic() - frame.timestamp_s) * 1e3)
-            # The crop and colour conversion ran in the device graph (ImageManip): "get" waits for it.
+            # The crop and colour conversion ran in the device graph (ImageManip): "get" waits for it;
+            # "device": capture → the frame in this loop (graph, queue, this thread's wake-up)
             stages.add("get", t1 - t0)
+            stages.add("device", frame.latency_s)
             for name in ("lighting", "threshold", "regions", "contour", "shape_fit"):
                 if name in parts:  # shape_fit: only frames with lips, and a model
                     stages.add(name, parts[name])

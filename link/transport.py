@@ -354,35 +354,34 @@ class Receiver(_Reconnecting):
             self.decoder.reset_sequence()
 
     def poll(self, timeout: float) -> list[tuple[Message, int]]:
-        """Wait up to ``timeout`` s for bytes, then read all that has come and decode it: the
-        messages with their receive time (``time.monotonic_ns``). A failing port is handed to the
-        thread to reopen. Returns at once with nothing when the caller does not read the port
-        (not ``in_caller``, not connected, or a port the thread reads)."""
+        """Wait up to ``timeout`` s for a complete message, then read all that has come: the
+        messages with their receive time (``time.monotonic_ns``). Bytes of a frame still on its
+        way are kept and waited for. A failing port is handed to the thread to reopen. Returns at
+        once with nothing when the caller does not read the port (not ``in_caller``, not
+        connected, or a port the thread reads)."""
         port = self.port
         fd = getattr(port, "fd", None)
         if not self._caller_port.is_set() or not isinstance(fd, int):
             return []
-        chunks = []
-        try:
-            wait = max(timeout, 0.0)
-            while select.select([fd], [], [], wait)[0]:
+        deadline = time.monotonic() + max(timeout, 0.0)
+        out: list[tuple[Message, int]] = []
+        for _ in range(64):  # a backlog is decoded in bounded pieces, the rest next time
+            try:
+                if not select.select([fd], [], [], 0.0 if out else max(deadline - time.monotonic(), 0.0))[0]:
+                    break
                 chunk = os.read(fd, 4096)
                 if not chunk:  # readable yet empty: the other end has gone (as pyserial judges it)
                     raise OSError(errno.EIO, "the port returned no data after reporting data")
-                chunks.append(chunk)
-                wait = 0.0
-                if len(chunks) >= 16:  # a backlog: decode it now, the rest next time
-                    break
-        except BlockingIOError:
-            pass
-        except (OSError, ValueError) as exc:  # EIO: the cable went; ValueError/EBADF: closed under us
-            if self.port is port:
-                self._lose(exc)
-        if not chunks:
-            return []
-        now = time.monotonic_ns()
-        with self._decode_lock:
-            return [(m, now) for m in self.decoder.feed(b"".join(chunks))]
+            except BlockingIOError:
+                continue
+            except (OSError, ValueError) as exc:  # EIO: the cable went; ValueError/EBADF: closed under us
+                if self.port is port:
+                    self._lose(exc)
+                break
+            now = time.monotonic_ns()
+            with self._decode_lock:
+                out += [(m, now) for m in self.decoder.feed(chunk)]
+        return out
 
     def _run(self) -> None:
         while not self._stop.is_set():

@@ -117,7 +117,7 @@ def measure(out, warmup_s: float) -> dict:
         fig["breakdown"] = parts
     stats = out.run_stats or {}
     fig["run"] = {k: stats.get(k) for k in ("frames", "lips_found", "dropped", "processed_fps",
-                                            "capture_to_sent_ms")}
+                                            "capture_to_sent_ms", "stage_ms")}
     for name in ("run", "display"):
         a, b = _window(out.samples.get(name, []), t0)
         if a is None:
@@ -256,6 +256,11 @@ def _report(fig: dict) -> None:
         print(f"where it goes, per pose (p50 / p99 / mean over the slowest 1 %, ms){wire}:")
         for name, q in bd["parts_ms"].items():
             print(f"  {name:<36} {q['p50']:6.2f} / {q['p99']:6.2f} / {q['slowest_1pct_mean']:6.2f}")
+    st = r.get("stage_ms") or {}
+    if "device" in st:
+        steps = [k for k in st if k not in ("get", "device")]
+        print(f"  in lipcap run (whole run, p50 / p99 ms): capture → frame in the loop {st['device']['p50']:.2f} / "
+              f"{st['device']['p99']:.2f}; " + ", ".join(f"{k} {st[k]['p50']:.2f}/{st[k]['p99']:.2f}" for k in steps))
     total_cpu = 0.0
     for name in ("run", "display"):
         p = fig.get(name + "_process")

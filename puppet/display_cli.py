@@ -19,7 +19,7 @@ import time
 
 from lipcap.errors import ConfigError
 from lipcap.histogram import DurationHistogram
-from lipcap.link.codec import COEFFS
+from lipcap.link.codec import COEFFS, FLAG_FOUND
 from lipcap.link.transport import Receiver
 
 from .character import Character, default_character_path
@@ -43,6 +43,7 @@ class LiveState:
         self.arrived = threading.Event()  # set on each message: a low-latency loop renders at once
         self.capture_us: int | None = None  # capture timestamp of the newest pose applied by step()
         self.received_ns: int | None = None  # when the reader decoded that pose (monotonic ns)
+        self.last_pose_s: float | None = None  # step()'s ``now`` when it last applied a found pose
 
     def _on_message(self, msg, t_ns) -> None:
         try:
@@ -54,11 +55,16 @@ class LiveState:
 
     def wait(self, timeout: float) -> None:
         """Until a message arrives (or ``timeout`` seconds): a low-latency loop draws then."""
+        deadline = time.monotonic() + timeout
         if self.receiver.caller_reads:
-            for msg, t_ns in self.receiver.poll(timeout):
+            got = self.receiver.poll(timeout)
+            for msg, t_ns in got:
                 self._on_message(msg, t_ns)
-        else:
-            self.arrived.wait(timeout)
+            if got:
+                return
+        left = deadline - time.monotonic()
+        if left > 0:  # the thread reads, or the port went (the thread reopens it): wait out the rest
+            self.arrived.wait(left)
 
     def step(self, now: float):
         """Apply every waiting message, advance the pose to ``now``; returns (pose, latest arrival ns).
@@ -78,10 +84,25 @@ class LiveState:
             latest = t_ns
             if msg.type == COEFFS:
                 self.capture_us, self.received_ns = msg.timestamp_us, t_ns
+                if msg.flags & FLAG_FOUND:
+                    self.last_pose_s = now
         stats = self.receiver.decoder.stats
         self.follower.wrong_version(stats.bad_version if stats.frames == 0 else 0)
         pose = self.follower.update(now, self.receiver.connected.is_set(), stats.dropped + stats.seq_gaps)
         return pose, latest
+
+
+def message_wait_s(state: LiveState, now: float, fps: float, hold_s: float, recording: bool) -> float:
+    """How long a message-paced loop waits for the next message before drawing anyway: a frame
+    period (easing, "no signal", a recorded status line), except while tracking with nothing
+    recorded: the picture then changes only with the next message, or when the pose is due to be
+    held (``hold_s`` after the last found pose). Redrawing the same pose at --fps in between cost
+    CPU and, when a pose arrived during such a draw, delayed it (1 frame in 5 at 60 Hz)."""
+    period = 1.0 / fps
+    st = state.follower.status
+    if recording or st.state != "tracking" or st.error is not None or state.last_pose_s is None:
+        return period
+    return max(period, min(state.last_pose_s + hold_s - now, hold_s))
 
 
 def _stop_event() -> threading.Event:
@@ -150,7 +171,7 @@ def run_headless(args, character, state: LiveState, stop: threading.Event) -> in
             frame += 1
             if args.pace == "message":
                 # Draw as soon as a pose arrives, else at --fps (easing, "no signal").
-                state.wait(1.0 / args.fps)
+                state.wait(message_wait_s(state, time.monotonic() - start, args.fps, args.hold, sink is not None))
             else:
                 # Render at the display rate: wait for the next frame time.
                 delay = start + frame / args.fps - time.monotonic()
