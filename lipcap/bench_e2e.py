@@ -141,13 +141,14 @@ def measure(out, warmup_s: float) -> dict:
 
 # What ``--compare`` runs beside today's chain: the link and display as they were before COEFFS16
 # (float32 COEFFS carrying the 3 lip coefficients too, 39 bytes at 2 + 3; llvmpipe's raster
-# threads, one per CPU, its default; a reader thread handing each pose to the render loop).
+# threads, one per CPU, its default; a reader thread handing each pose to the render loop, which
+# also redraws the same pose at --fps between poses).
 BEFORE_RUN_ARGS = ("--link-float32", "--link-lip")
-BEFORE = "float32 COEFFS with lip coefficients, llvmpipe threaded, reader thread"
+BEFORE = "float32 COEFFS with lip coefficients, llvmpipe threaded, reader thread, redraws at --fps"
 
 
 def _before_display_env() -> dict:
-    return {"LP_NUM_THREADS": str(min(os.cpu_count() or 1, 16)), "LIPCAP_DISPLAY_READER": "thread"}
+    return {"LP_NUM_THREADS": str(min(os.cpu_count() or 1, 16)), "LIPCAP_DISPLAY_LOOP": "before"}
 
 
 def _one_chain(rec, models: Path, workdir: Path, args, before: bool, tick) -> dict:

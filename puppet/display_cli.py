@@ -92,6 +92,10 @@ class LiveState:
         return pose, latest
 
 
+def _loop_as_before() -> bool:
+    return os.environ.get("LIPCAP_DISPLAY_LOOP") == "before"
+
+
 def message_wait_s(state: LiveState, now: float, fps: float, hold_s: float, recording: bool) -> float:
     """How long a message-paced loop waits for the next message before drawing anyway: a frame
     period (easing, "no signal", a recorded status line), except while tracking with nothing
@@ -100,7 +104,8 @@ def message_wait_s(state: LiveState, now: float, fps: float, hold_s: float, reco
     CPU and, when a pose arrived during such a draw, delayed it (1 frame in 5 at 60 Hz)."""
     period = 1.0 / fps
     st = state.follower.status
-    if recording or st.state != "tracking" or st.error is not None or state.last_pose_s is None:
+    if (recording or st.state != "tracking" or st.error is not None or state.last_pose_s is None
+            or _loop_as_before()):
         return period
     return max(period, min(state.last_pose_s + hold_s - now, hold_s))
 
@@ -202,8 +207,9 @@ def run_window(args, character, state: LiveState, stop: threading.Event) -> int:
 
 def main_display(args: argparse.Namespace) -> int:
     character = Character.load(args.character or default_character_path())
-    # LIPCAP_DISPLAY_READER=thread: the reader thread of before (for lipcap bench e2e --compare)
-    in_loop = args.headless and args.pace == "message" and os.environ.get("LIPCAP_DISPLAY_READER") != "thread"
+    # LIPCAP_DISPLAY_LOOP=before: a reader thread and a redraw at --fps, as before (for lipcap
+    # bench e2e --compare)
+    in_loop = args.headless and args.pace == "message" and not _loop_as_before()
     state = LiveState(character, args.link, args.baud, hold_s=args.hold, ease_s=args.ease, read_in_loop=in_loop)
     stop = _stop_event()
     state.receiver.start()
