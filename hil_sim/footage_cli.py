@@ -71,7 +71,8 @@ def _held_out(frames, anns, labelled, margin, classifier, mask_corners=None):
         res = Extractor(calib)(frames[a.frame])
         out.append((res, contour_error(res.contour, a.outer) if res.found else None))
         if mask_corners is not None:
-            mask_corners.append(_scores(Extractor(calib, corners=None)(frames[a.frame]), a))
+            off = Extractor(calib, corners=None)(frames[a.frame])
+            mask_corners.append((*_scores(off, a), off.contour))
     return out
 
 
@@ -108,7 +109,7 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
     mask_corners = []
     held = _held_out(frames, anns, labelled, args.margin, args.classifier, mask_corners)
     base = _held_out(frames, anns, labelled, args.margin, args.compare_with) if args.compare_with else None
-    compare = []
+    compare, corner_tiles = [], []
     for k, (a, (res, err)) in enumerate(zip(anns, held)):
         own_err, own_iou, own_mask_corners = _own_mask(frames, a, labelled, args.margin, args.classifier)
         rows.append({"own_mask_error_pct_of_width": own_err, "own_mask_iou": own_iou, "frame": a.frame, "found": res.found, "at_roi_edge": res.at_roi_edge, "error_px": err,
@@ -126,6 +127,12 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
         cx, cy = (int(v) for v in a.outer.mean(axis=0))
         view = Roi(max(cx - 80, 0), max(cy - 45, 0), 160, 90)
         tiles.append(_crop_view(frames[a.frame], res.contour, a.outer, view, label))
+        if res.found and mask_corners[k][2] is not None:
+            tile = _crop_view(frames[a.frame], res.contour, a.outer, view,
+                              f"frame {a.frame} corners: mask {mask_corners[k][0]:.1f} % (red), "
+                              f"valley {rows[-1]['error_pct_of_width']:.1f} % (blue)")
+            draw_contour(tile, mask_corners[k][2] - np.array([view.x, view.y]), (0, 0, 255), scale=3)
+            corner_tiles.append(tile)
         if base is not None:
             b_res, b_err = base[k]
             pct = [("-" if e is None else f"{100 * e / a.width:.1f} %") for e in (b_err, err)]
@@ -170,6 +177,8 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
     cv2.imwrite(str(out / "held_out.png"), _sheet(tiles))
     if compare:
         cv2.imwrite(str(out / "held_out_compare.png"), _sheet(compare))
+    if corner_tiles:
+        cv2.imwrite(str(out / "held_out_corners.png"), _sheet(corner_tiles))
     per_placement = {}
     for name in dict.fromkeys(r["placement"] for r in rows):
         e = [r["error_pct_of_width"] for r in rows if r["placement"] == name and r["error_pct_of_width"] is not None]
@@ -205,5 +214,6 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
           f"(worst point {summary['held_out_worst_point_pct_of_width']:.1f} %, classifier {args.classifier}); "
           f"lips found in {found}/{len(frames)} clip frames, reaching the ROI's edge in {at_edge}"
           + (f" (ROI followed: moved on {follower.moves} frames)" if follower else ""))
-    print(f"wrote {args.out}/held_out.png, clip_overlay.mp4, contours.jsonl, calib.json, summary.json")
+    print(f"wrote {args.out}/held_out.png, held_out_corners.png, clip_overlay.mp4, contours.jsonl, calib.json, "
+          "summary.json")
     return 0
