@@ -145,9 +145,9 @@ def half_lit(crop: np.ndarray, mix: float, colour_bgr) -> np.ndarray:
 
 def learn_mix_bound(crops, masks, reference: LightingReference, masker, min_area: int, max_area, base: float,
                     ) -> float:
-    """The strongest mix (as the local correction estimates it, 90th percentile over the frames)
-    after which the corrected lips are still found with a mean IoU within ``MIX_IOU_DROP`` of
-    plain light, a third of the ROI lit by each colour."""
+    """The strongest mix (as the local correction's default model, "band", estimates it: 90th
+    percentile over the frames) after which the corrected lips are still found with a mean IoU
+    within ``MIX_IOU_DROP`` of plain light, a third of the ROI lit by each colour."""
     from lipcap.host.lighting import LightingCorrection
 
     last = 0.0

@@ -211,6 +211,45 @@ def light_direction(values: np.ndarray, min_coherence: float = 0.5) -> float | N
     return 0.5 * math.atan2(2 * jxy, jxx - jyy)
 
 
+#: Directions across a band tried by :func:`scan_direction`, degrees from the x axis (a band ±30°
+#: from vertical).
+SCAN_ANGLES_DEG = tuple(np.arange(-30.0, 30.1, 2.5))
+
+
+def scan_direction(x: np.ndarray, y: np.ndarray, w: np.ndarray, bin_px: float,
+                   angles_deg: tuple = SCAN_ANGLES_DEG) -> float | None:
+    """The direction across a band from scattered samples, when the cells cannot tell it (only the
+    ROI's border strips measured, as before the first lips are found): the angle whose profile
+    (:func:`across_profile` bins) leaves the least scatter of the weights about it.
+
+    Parameters
+    ----------
+    x, y, w : ndarray, shape (n,)
+        Sample positions (pixels) and weights.
+    bin_px : float
+    angles_deg : sequence of float
+        Candidate directions across the band, degrees from the x axis.
+
+    Returns
+    -------
+    float or None
+        Radians; None when the samples hold no light (no weight above 0.05 in 10 samples).
+    """
+    if int((w > 0.05).sum()) < 10:
+        return None
+    best, best_ss = None, math.inf
+    for deg in angles_deg:
+        a = math.radians(float(deg))
+        u = x * math.cos(a) + y * math.sin(a)
+        b = ((u - u.min()) / bin_px).astype(np.int64)
+        count = np.bincount(b)
+        total = np.bincount(b, weights=w)
+        ss = float(w @ w - np.sum(total[count > 0] ** 2 / count[count > 0]))  # within-bin scatter
+        if ss < best_ss:
+            best, best_ss = a, ss
+    return best
+
+
 def across_profile(u: np.ndarray, w: np.ndarray, bin_px: float, min_count: int = 3
                    ) -> tuple[np.ndarray, np.ndarray] | None:
     """The weight's profile across the band: means of ``w`` in bins of ``bin_px`` along ``u``.

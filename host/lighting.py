@@ -27,7 +27,7 @@ import numpy as np
 from lipcap.errors import InputArrayError
 
 from . import band_kernels as kernels
-from .band_light import across_profile, band_weights, light_direction, upsample_cells
+from .band_light import across_profile, band_weights, light_direction, scan_direction, upsample_cells
 
 # Gains this close to 1 leave the pixels untouched: re-quantising a frame for a
 # 1 % change costs accuracy and buys nothing.
@@ -60,10 +60,12 @@ class LightingReference:
         distance from the fitted field, levels) it accepts; beyond it the light has edges
         sharper than its grid and the frame is flagged uncorrectable. 0: not checked.
     local_mix_max : float
-        Strongest mix of light towards a colour (the local correction's estimate, a lower
-        bound) after which the corrected lips were still found at calibration (IoU within
-        0.05 of plain light, on its frames half lit by a band); beyond it the frame is
-        flagged uncorrectable. 0: not checked (older files).
+        Strongest mix of light towards a colour (the local correction's estimate with its
+        default model at calibration, a lower bound) after which the corrected lips were still
+        found at calibration (mean IoU within 0.15 of plain light, on its frames a third lit
+        towards yellow, green and white); beyond it the frame is flagged uncorrectable. 0: not
+        checked (older files). Files written before the band model hold the offset model's
+        bound (~0.55 on the synthetic speaker, against ~0.8 now): recalibrate.
     """
 
     skin_bgr: tuple[float, float, float]
@@ -237,13 +239,19 @@ class LightingAdapter:
 #
 # A projector band lights one mouth corner and not the other: no single gain brings both back.
 # The local correction measures the skin colour on a coarse grid of cells over the ROI (skin =
-# pixels outside the previous frame's dilated mouth, or the band strips), fills the cells with no
-# skin (the mouth) from their neighbours, and compares it with the calibration's skin there.
-# The difference d per cell is explained as light *mixed towards a colour* C by a weight w
-# (out = (1 - w)·in + w·C, the fault's own model): skin alone cannot tell w from C, so w is the
-# smallest weight for which C is a displayable colour (C in [0, 255]) — exact for light with a
-# channel at full scale (saturated or white light) and for dimming (C = black). The correction
-# in = (out - w·C) / (1 - w) is a per-pixel gain and offset, evaluated on the cells and resized.
+# pixels outside the previous frame's dilated mouth, or the band strips) and compares it with the
+# calibration's skin there. Models of the change (``model``):
+#
+# - "band" (default, lipcap.host.band_light): light mixed towards ONE colour C for the whole frame
+#   by a weight w(x, y) over the frame's uniform light g, out = (1 - w)·g⊙in + w·C (the fault's
+#   own model, and a projector's): C and g (6 unknowns) and w per cell fitted over the skin cells
+#   by least squares, C averaged over the frames that showed the band; w per skin sample, its
+#   profile across the light's direction for every pixel (mouth included); undone exactly,
+#   in = (out - w·C) / (1 - w), which restores the lips' contrast.
+# - "offset": the skin's change per cell (mouth cells filled from their neighbours) subtracted.
+# - "gain": a per-channel gain per cell.
+# - "mix": w per cell from the change alone (C per cell unknown: w the smallest weight that makes
+#   C displayable), then the same inverse per cell: noise in a cell's change becomes its C.
 
 #: Side of a grid cell, pixels (a band edge ~25 px wide is followed within ~2 levels).
 CELL_PX = 12
@@ -457,10 +465,12 @@ class LocalLightingAdapter:
         ``skin_poly`` (the calibration's skin over the ROI) is used when present, else the
         uniform ``skin_bgr``; ``gain_max`` bounds the correction's gain, ``local_residual_max``
         its fit residual.
-    model : "mix", "gain" or "offset"
+    model : "band" (default), "offset", "gain" or "mix"
+        See the section comment; ``model`` may be changed between frames (``reset()`` after).
     time_constant_s : float
-        Exponential smoothing of the per-cell skin change (0: none). The band moves: a long
-        time constant makes the correction lag it.
+        Exponential smoothing of the per-cell skin change for the offset, gain and mix models
+        (0: none). The band moves: a long time constant makes the correction lag it. (The band
+        model smooths only the light's colour, ``colour_time_constant_s``.)
     deadband : float
         Levels of skin change below which the crop is left to the global gains.
     """
@@ -657,12 +667,13 @@ class LocalLightingAdapter:
         measurement."""
         ok = self._skin_ok
         a = light_direction(wf)
+        # Each skin sample's own weight, and the band's profile across its direction: sharper than
+        # the cells (a sample every 3 px), and the same along the band, so it reaches into the mouth.
+        ws = kernels.sample_weights(self._sub, self._sample_skin, g, C, 0.95)  # band_light.band_weights
+        if a is None:  # e.g. only the border strips measured (no lips found yet): from the samples
+            a = scan_direction(self._sample_x[ok], self._sample_y[ok], ws[ok], float(CELL_PX // CELL_SAMPLES))
         profile = None
         if a is not None:
-            # Each skin sample's own weight, and the band's profile across its direction: sharper
-            # than the cells (a sample every 3 px), and the same along the band, so it reaches
-            # into the mouth.
-            ws = kernels.sample_weights(self._sub, self._sample_skin, g, C, 0.95)  # band_light.band_weights
             ca, sa = math.cos(a), math.sin(a)
             us = self._sample_x * ca + self._sample_y * sa
             profile = across_profile(us[ok], ws[ok], float(CELL_PX // CELL_SAMPLES))

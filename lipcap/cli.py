@@ -386,8 +386,10 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     li.add_argument("--conditions", nargs="+", default=["none", "sweep", "band yellow", "band green", "band white"],
                     choices=["none", "sweep", "band yellow", "band green", "band white"])
     li.add_argument("--methods", nargs="+",
-                    choices=["fixed", "global", "local offset", "local gain", "local mix"],
+                    choices=["fixed", "global", "local band", "local offset", "local gain", "local mix"],
                     help="corrections compared (default all)")
+    li.add_argument("--recording", action="store_true",
+                    help="the bundled recording (calibrated as lipcap demo does) instead of synthetic frames")
     li.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     li.set_defaults(func=_run("lipcap.host.bench_lighting", "main_bench_lighting"))
     mo = bsub.add_parser(

@@ -10,7 +10,7 @@ from lipcap.calibration.thresholds import calibrate_thresholds
 from lipcap.hil_sim.synth import LightBand, apply_light_band, generate_sequence, light_band_weight
 from lipcap.host import band_kernels as kernels
 from lipcap.host.band_light import (across_profile, band_misfit, band_weights, edge_of_cube, fit_band_light,
-                                    harmonic_fill, light_direction, unmix)
+                                    harmonic_fill, light_direction, scan_direction, unmix)
 from lipcap.host.extract import Extractor
 from lipcap.host.metrics import contour_error
 
@@ -97,6 +97,12 @@ def test_light_direction_is_across_the_band(tilt):
     a = light_direction(cellsw)
     assert a is not None and abs(math.degrees(a) - tilt) < 3.0, (a, tilt)
     assert light_direction(np.full((9, 16), 0.2)) is None  # uniform: no direction
+    # Only the top and bottom strips seen (no lips found yet): the samples still tell it.
+    ys, xs = np.mgrid[1:240:3, 1:320:3]
+    strips = (ys < 14) | (ys > 225)
+    a = scan_direction(xs[strips].astype(float), ys[strips].astype(float), w[ys, xs][strips].astype(float), 3.0)
+    assert a is not None and abs(math.degrees(a) - tilt) <= 2.5, (a, tilt)
+    assert scan_direction(xs[strips].astype(float), ys[strips].astype(float), np.zeros(strips.sum()), 3.0) is None
 
 
 def test_across_profile_bins_and_leaves_out_sparse_bins():

@@ -156,13 +156,12 @@ def test_projector_light_sweep(models, tmp_path):
     assert np.corrcoef(rendered, true)[0, 1] >= 0.85
 
 
-@pytest.mark.parametrize("colour", ["yellow", "white"])
+@pytest.mark.parametrize("colour", ["yellow", "green", "white"])
 def test_coloured_light_band_moving_across_the_mouth(models, tmp_path, colour):
     """A band of projector light (a fifth of the frame wide, mixing up to 45 % towards its colour)
     sweeps sideways across the face every 4 s: it lights one corner of the mouth and not the
-    other. The local correction measures the skin around the lips on a grid and undoes the band:
-    the user sees the dog keep speaking, and the contours sent stay on the true lips. (A green
-    band is not yet corrected to this standard: see README, lighting.)"""
+    other. The local correction fits the band's colour and weight on the skin around the lips and
+    undoes the mix: the user sees the dog keep speaking, and the contours sent stay on the true lips."""
     run_err, display_err, log, frames, sent, out = chain(
         tmp_path, models, run_args=["--light-band", "0.45", "--light-band-colour", colour, "--contours", "--local-lighting"])
     assert len(sent) == 120
