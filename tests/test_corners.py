@@ -116,3 +116,29 @@ def test_mismatched_mask_is_refused():
     edges = lip_edges(img, mask)
     with pytest.raises(InputArrayError, match="mask shape"):
         corner_step(img, mask[:-1], edges)
+
+
+def test_extraction_hook_gets_roi_edges_and_its_result_is_used():
+    from dataclasses import replace
+
+    from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
+    from lipcap.hil_sim.synth import generate_sequence
+    from lipcap.host.extract import Extractor
+
+    frames = list(generate_sequence(3, seed=5, lips="natural", subject=0))
+    calib = calibrate_thresholds([LabelledFrame(str(k), f.image, f.lip_mask) for k, f in enumerate(frames)]
+                                 ).calibration
+    seen = []
+
+    def shift_right_corner(crop, mask, edges):
+        seen.append((crop.shape, mask.shape, edges.right.copy()))
+        return replace(edges, right=edges.right + (3.0, 0.0))
+
+    img = frames[1].image
+    plain = Extractor(calib, corners=None)(img)
+    hooked = Extractor(calib, corners=shift_right_corner)(img)
+    roi = calib.roi
+    (crop_shape, mask_shape, right), = seen
+    assert crop_shape[:2] == mask_shape == (roi.h, roi.w)
+    assert np.allclose(right + (roi.x, roi.y), plain.contour[100], atol=1e-9)  # ROI coordinates in
+    assert np.allclose(hooked.contour[100], plain.contour[100] + (3.0, 0.0), atol=1e-9)  # point N/2
