@@ -278,3 +278,25 @@ def corner_step(image: np.ndarray, mask: np.ndarray, edges: LipEdges) -> LipEdge
         point = np.array([corner.x, corner.y])
         edges = LipEdges(x, top, bottom, point if side < 0 else edges.left, point if side > 0 else edges.right)
     return edges
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (or, the first time on a machine, compile) the compiled loops now, once per process,
+    so that a live run's first frame does not pay for it (~10 ms loading, seconds compiling)."""
+    global _warm
+    if _warm:
+        return
+    img = np.full((40, 60, 3), 150, np.uint8)
+    img[15:25, 10:50] = (90, 90, 160)
+    img[19:21, 10:50] = 30
+    mask = np.zeros((40, 60), bool)
+    mask[15:25, 15:45] = True
+    mask[19:21] = False
+    top, bottom = np.full(30, 15.0), np.full(30, 24.0)
+    corner_step(img, mask, LipEdges(np.arange(15.0, 45.0), top, bottom, np.array([15.0, 19.5]),
+                                    np.array([44.0, 19.5])))
+    _warm = True
+

@@ -70,9 +70,10 @@ def calibrated_corners(calib: LipCalibration):
     classifier says ``corners="valley"``), or None."""
     if calib.classifier is None or calib.classifier.corners != "valley":
         return None
-    # numba-compiled: loaded only when a calibration uses it
-    from .corners import corner_step
+    # numba-compiled: loaded only when a calibration uses it, and before the first frame
+    from .corners import corner_step, warm_up
 
+    warm_up()
     return corner_step
 
 

@@ -93,10 +93,12 @@ def test_calibration_file_round_trip_and_old_files(calib, tmp_path):
 
 
 def test_corners_from_the_calibration_and_old_files(calib, tmp_path):
+    from lipcap.host import corners
     from lipcap.host.corners import corner_step
 
     assert calib.classifier.corners == "valley"  # what calibration writes
     assert Extractor(calib).corners is corner_step
+    assert corners._warm  # compiled before the first frame
     assert Extractor(calib, corners=None).corners is None
     path = tmp_path / "c.json"
     calib.save(path)
