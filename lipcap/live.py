@@ -49,7 +49,9 @@ def sample_process(pid: int) -> Optional[ProcessSample]:
     fields = stat[stat.rindex(")") + 2 :].split()  # after "pid (comm) "
     ticks = os.sysconf("SC_CLK_TCK")
     cpu = (int(fields[11]) + int(fields[12])) / ticks  # utime, stime
-    rss = next((int(line.split()[1]) for line in status.splitlines() if line.startswith("VmRSS:")), 0)
+    rss = next((int(line.split()[1]) for line in status.splitlines() if line.startswith("VmRSS:")), None)
+    if rss is None:  # exiting (a zombie has no memory to report): no sample, not an RSS of 0
+        return None
     return ProcessSample(time.monotonic(), cpu, rss)
 
 
