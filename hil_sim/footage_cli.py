@@ -89,6 +89,25 @@ def _own_mask(frames, a, labelled, margin, classifier):
     return err, mask_iou(full, labelled[a.frame].mask), _scores(Extractor(calib, corners=None)(frame), a)[0]
 
 
+def _corners_of(res):
+    """The two mouth corners of an extraction, (2, 2), NaN when no lips were found."""
+    if not res.found:
+        return np.full((2, 2), np.nan)
+    return res.contour[[0, len(res.contour) // 2]]
+
+
+def _corner_steps(track) -> dict:
+    """How far each mouth corner moves from one frame to the next (frames with lips in both):
+    median, 95th percentile and count over 5 px."""
+    t = np.asarray(track)
+    d = np.hypot(*np.moveaxis(np.diff(t, axis=0), -1, 0)).ravel()
+    d = d[np.isfinite(d)]
+    if d.size == 0:
+        return {"steps": 0, "median_px": None, "p95_px": None, "over_5px": 0}
+    return {"steps": int(d.size), "median_px": float(np.median(d)), "p95_px": float(np.percentile(d, 95)),
+            "over_5px": int((d > 5).sum())}
+
+
 def main_evaluate(args: argparse.Namespace) -> int:
     with atomic_dir(args.out, looks_like_ours=lambda d: (d / "summary.json").is_file()) as out:
         return _evaluate(args, out)
@@ -156,12 +175,19 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
                                  classifier=args.classifier).calibration
     calib.save(out / "calib.json")
     extractor = Extractor(calib)
+    # The same run with the corners where the mask ends, for how far the corners move frame to frame.
+    plain = Extractor(calib, corners=None) if extractor.corners is not None else None
+    tracks = {"valley": [], "mask": []}
     follower = RoiFollower(calib.roi, calib.frame_size) if args.follow_roi else None
     found = at_edge = 0
     writer = None
     with (out / "contours.jsonl").open("w") as fh:
         for k, f in enumerate(tqdm(frames, unit="frame", file=sys.stderr, desc="clip", disable=None)):
-            res = extractor(f, t=k / CLIP_FPS, roi=None if follower is None else follower.roi)
+            roi = None if follower is None else follower.roi
+            res = extractor(f, t=k / CLIP_FPS, roi=roi)
+            if plain is not None:
+                tracks["valley"].append(_corners_of(res))
+                tracks["mask"].append(_corners_of(plain(f, t=k / CLIP_FPS, roi=roi)))
             if follower is not None:
                 follower.update(res.found, res.at_roi_edge, res.mask)
             found += res.found
@@ -200,6 +226,7 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
                                                          if r["worst_point_pct_of_width"] is not None), default=None),
                "classifier": args.classifier,
                "clip_frames": len(frames), "clip_frames_found": found, "clip_frames_at_roi_edge": at_edge,
+               "clip_corner_steps": {k: _corner_steps(v) for k, v in tracks.items() if v},
                "note": "found is not correct: frames with a hand over the mouth or the mouth "
                        "outside the calibrated ROI are found wrongly or not at all (the clip is not a head rig)"}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -214,6 +241,11 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
           f"(worst point {summary['held_out_worst_point_pct_of_width']:.1f} %, classifier {args.classifier}); "
           f"lips found in {found}/{len(frames)} clip frames, reaching the ROI's edge in {at_edge}"
           + (f" (ROI followed: moved on {follower.moves} frames)" if follower else ""))
+    for name, st in summary["clip_corner_steps"].items():
+        if st["steps"]:
+            print(f"clip, corners {'at the valley' if name == 'valley' else 'where the mask ends'}: moved "
+                  f"{st['median_px']:.2f} px frame to frame (median, p95 {st['p95_px']:.1f} px), > 5 px "
+                  f"{st['over_5px']} times in {st['steps']} steps of both corners")
     print(f"wrote {args.out}/held_out.png, held_out_corners.png, clip_overlay.mp4, contours.jsonl, calib.json, "
           "summary.json")
     return 0
