@@ -148,9 +148,10 @@ def misfit(m, s, g, C, w):
 
 
 @_jit
-def sample_weights(sub, skin, g, C, w_max):
-    """:func:`lipcap.host.band_light.band_weights` of every skin sample: ``sub`` (sh, sw, 3)
-    uint8, ``skin`` (sh, sw, 3) float32 → (sh, sw) float32."""
+def sample_weights(sub, skin, g, C, w_min, w_max):
+    """:func:`lipcap.host.band_light.band_weights` of every skin sample, clipped to
+    [``w_min``, ``w_max``] (a negative ``w_min`` keeps the noise about 0 unbiased for averaging):
+    ``sub`` (sh, sw, 3) uint8, ``skin`` (sh, sw, 3) float32 → (sh, sw) float32."""
     sh, sw = sub.shape[:2]
     out = np.empty((sh, sw), np.float32)
     for y in range(sh):
@@ -162,7 +163,7 @@ def sample_weights(sub, skin, g, C, w_max):
                 v = C[k] - gs
                 num += (sub[y, x, k] - gs) * v
                 den += v * v
-            out[y, x] = min(max(num / max(den, 1e-6), 0.0), w_max)
+            out[y, x] = min(max(num / max(den, 1e-6), w_min), w_max)
     return out
 
 
@@ -272,8 +273,28 @@ def unmix_band(crop, rest_px, centres, values, ca, sa, colour, w_max, floor):
                 j += 1
             f = (u - centres[j]) / (centres[j + 1] - centres[j])
             table[i] = values[j] + f * (values[j + 1] - values[j])
+    # The span of the table where the profile alone passes ``floor``: a row whose rest is nowhere
+    # positive changes only there (u grows along a row when ca > 0).
+    first = n
+    last = -1
+    for i in range(n):
+        if table[i] > fl:
+            first = min(first, i)
+            last = i
     for y in range(h):
+        x0 = 0
+        x1 = wd
+        positive = False
         for x in range(wd):
+            if rest_px[y, x] > 0.0:
+                positive = True
+                break
+        if not positive and ca > 1e-6:
+            if last < 0:
+                continue
+            x0 = max(0, int(math.floor(((first - 1) / per_px + u_min - y * sa) / ca)))
+            x1 = min(wd, int(math.ceil(((last + 1) / per_px + u_min - y * sa) / ca)) + 1)
+        for x in range(x0, x1):
             q = int((x * ca + y * sa - u_min) * per_px + 0.5)
             _unmix_one(crop, out, y, x, table[q] + rest_px[y, x], c0, c1, c2, wm, fl)
     return out

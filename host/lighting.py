@@ -271,6 +271,8 @@ BAND_COLOUR_TAU_S = 1.0
 BAND_MEMORY_S = 30.0
 #: Weight (per cell) of what the band's profile does not explain taken as the skin's own scatter.
 REST_SHRINK = 0.02
+#: Weights below this leave a pixel as it is (0.005 moves a pixel by a level at most).
+UNMIX_FLOOR = 0.005
 
 
 def quad_basis(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -669,7 +671,9 @@ class LocalLightingAdapter:
         a = light_direction(wf)
         # Each skin sample's own weight, and the band's profile across its direction: sharper than
         # the cells (a sample every 3 px), and the same along the band, so it reaches into the mouth.
-        ws = kernels.sample_weights(self._sub, self._sample_skin, g, C, 0.95)  # band_light.band_weights
+        # Unclipped below (to -1): the profile and the cells average them, and clipping the noise
+        # at 0 would leave a weight of ~0.01 everywhere outside the band.
+        ws = kernels.sample_weights(self._sub, self._sample_skin, g, C, -1.0, 0.95)  # band_light.band_weights
         if a is None:  # e.g. only the border strips measured (no lips found yet): from the samples
             a = scan_direction(self._sample_x[ok], self._sample_y[ok], ws[ok], float(CELL_PX // CELL_SAMPLES))
         profile = None
@@ -680,22 +684,22 @@ class LocalLightingAdapter:
         if profile is None:  # no clear direction (or hardly any skin): the cells, filled smoothly
             w_cells = kernels.membrane_fill(wf)  # band_light.harmonic_fill, iterated
             w_px = upsample_cells(w_cells, self._shape, CELL_PX)
-            out = kernels.unmix_pixels(np.ascontiguousarray(crop), np.ascontiguousarray(w_px), C, 0.95, 0.002)
+            out = kernels.unmix_pixels(np.ascontiguousarray(crop), np.ascontiguousarray(w_px), C, 0.95, UNMIX_FLOOR)
             return out, w_cells  # band_light.unmix, compiled (contiguous arrays: a view would cost 3x)
         along = np.interp(us, *profile).astype(np.float32)
         # What the profile does not explain (light that is not a straight band), per cell, filled
         # smoothly over the mouth.
-        rest = cell_average(ws - along, ok, self._cells)
+        rest = kernels.membrane_fill(cell_average(ws - along, ok, self._cells))
         # Less the skin's own scatter about the profile (a few hundredths on a straight band):
-        # it would only add noise where there is no light.
-        rest = np.sign(rest) * np.maximum(np.abs(rest) - REST_SHRINK, 0.0)
-        rest = kernels.membrane_fill(rest.astype(np.float32))
+        # it would only add noise where there is no light (and work: rows without it are unmixed
+        # only where the profile is lit).
+        rest = (np.sign(rest) * np.maximum(np.abs(rest) - REST_SHRINK, 0.0)).astype(np.float32)
         w_cells = np.clip(np.interp(self._cell_x * ca + self._cell_y * sa, *profile) + rest, 0.0, 0.95)
         if ca < 0:  # the same direction the other way round: u must grow along a row for the kernel
             ca, sa, profile = -ca, -sa, (-profile[0][::-1], profile[1][::-1])
         # band_light.unmix with np.interp(u of each pixel, *profile) + rest, compiled
         out = kernels.unmix_band(np.ascontiguousarray(crop), np.ascontiguousarray(upsample_cells(rest, self._shape, CELL_PX)),
-                                 np.ascontiguousarray(profile[0]), np.ascontiguousarray(profile[1]), ca, sa, C, 0.95, 0.002)
+                                 np.ascontiguousarray(profile[0]), np.ascontiguousarray(profile[1]), ca, sa, C, 0.95, UNMIX_FLOOR)
         return out, w_cells.astype(np.float32)
 
 

@@ -141,7 +141,7 @@ def test_compiled_fit_and_weights_equal_numpy():
     np.testing.assert_allclose(start[1], fit_band_light(m, s, C + 5, g)[1], atol=1e-6)
     sub = np.random.default_rng(6).integers(0, 256, (12, 20, 3), dtype=np.uint8)
     skin = np.broadcast_to(np.float32([122, 152, 206]), (12, 20, 3)).copy()
-    np.testing.assert_allclose(kernels.sample_weights(sub, skin, g, C, 0.95),
+    np.testing.assert_allclose(kernels.sample_weights(sub, skin, g, C, 0.0, 0.95),
                                band_weights(sub.astype(np.float64), skin.astype(np.float64), g, C), atol=1e-5)
 
 
