@@ -292,8 +292,8 @@ def unmix_band(crop, rest_px, centres, values, ca, sa, colour, w_max, floor):
         if not positive and ca > 1e-6:
             if last < 0:
                 continue
-            x0 = max(0, int(math.floor(((first - 1) / per_px + u_min - y * sa) / ca)))
-            x1 = min(wd, int(math.ceil(((last + 1) / per_px + u_min - y * sa) / ca)) + 1)
+            x0 = max(0, math.floor(((first - 1) / per_px + u_min - y * sa) / ca))
+            x1 = min(wd, math.ceil(((last + 1) / per_px + u_min - y * sa) / ca) + 1)
         for x in range(x0, x1):
             q = int((x * ca + y * sa - u_min) * per_px + 0.5)
             _unmix_one(crop, out, y, x, table[q] + rest_px[y, x], c0, c1, c2, wm, fl)
