@@ -32,6 +32,7 @@ import numpy as np
 from lipcap.canonical import digest
 from lipcap.errors import DatasetError
 
+from . import kernels
 from .validate import check_bgr_image
 
 KINDS = ("hsi-box", "lab-gmm")
@@ -315,8 +316,6 @@ class ProbabilityLUT:
     """
 
     def __init__(self, clf: ColourClassifier) -> None:
-        if not np.little_endian:  # the pixel-as-uint32 lookup relies on it
-            raise RuntimeError("ProbabilityLUT needs a little-endian machine")
         self.classifier = clf
         self._table = _table(clf)
         self.cut = int(math.ceil(clf.threshold * 255.0 - 1e-9))  # lip where probability ×255 >= cut
@@ -324,12 +323,40 @@ class ProbabilityLUT:
     def probability(self, image: np.ndarray) -> np.ndarray:
         """Lip probability ×255 of each pixel, (H, W) uint8, smoothed as the classifier says."""
         check_bgr_image(image)
-        code = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2BGRA).view(np.uint32)[..., 0]
-        np.bitwise_and(code, 0xFFFFFF, out=code)
-        p = np.take(self._table, code)
+        p = kernels.lookup_bgr(image, self._table, np.empty(image.shape[:2], np.uint8))
         if self.classifier.smooth_sigma > 0:
             p = cv2.GaussianBlur(p, (0, 0), self.classifier.smooth_sigma)
         return p
+
+    def plane_and_candidates(self, image: np.ndarray, reach: int) -> tuple[np.ndarray, np.ndarray]:
+        """The lip-candidate mask, (H, W) bool, equal to ``probability(image) >= cut``, and the
+        probability plane, (H, W) uint8, equal to :meth:`probability` within ``reach`` pixels of
+        every candidate (elsewhere unsmoothed and below the cut).
+
+        The smoothing is a weighted mean, so a pixel whose neighbourhood holds no unsmoothed
+        value at or above the cut stays below it: only the box round those values, grown by
+        the kernel, needs smoothing. On a rig view that box is the mouth, a fraction of the ROI.
+        """
+        check_bgr_image(image)
+        p = kernels.lookup_bgr(image, self._table, np.empty(image.shape[:2], np.uint8))
+        sigma = self.classifier.smooth_sigma
+        if sigma > 0:
+            x, y, w, h = cv2.boundingRect((p >= self.cut).view(np.uint8))
+            if w:
+                r = int(math.ceil(4 * sigma)) + 1  # at least OpenCV's kernel radius (3σ for 8-bit)
+                hh, ww = p.shape
+                grow = r + reach  # exact out to here …
+                ix0, iy0 = max(x - grow, 0), max(y - grow, 0)
+                ix1, iy1 = min(x + w + grow, ww), min(y + h + grow, hh)
+                wx0, wy0 = max(ix0 - r, 0), max(iy0 - r, 0)  # … when smoothed with r more round it
+                wx1, wy1 = min(ix1 + r, ww), min(iy1 + r, hh)
+                if (wx1 - wx0) * (wy1 - wy0) > 0.6 * p.size:
+                    p = cv2.GaussianBlur(p, (0, 0), sigma)
+                else:
+                    part = cv2.GaussianBlur(p[wy0:wy1, wx0:wx1], (0, 0), sigma,
+                                            borderType=cv2.BORDER_REFLECT_101 | cv2.BORDER_ISOLATED)
+                    p[iy0:iy1, ix0:ix1] = part[iy0 - wy0 : iy1 - wy0, ix0 - wx0 : ix1 - wx0]
+        return p, p >= self.cut
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
         """Lip-candidate mask, (H, W) bool."""

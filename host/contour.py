@@ -47,6 +47,8 @@ _OUT_OFFSET = (3, 4)
 _IN_OFFSET = (2, 3)
 _MAX_HALF_WINDOW = 6
 _MIN_CONTRAST = 6.0  # lip-skin difference (0-255 units) below which edges stay at pixel precision
+#: How far beyond the mask's pixels the sub-pixel step reads the image or edge plane.
+PLANE_REACH = _MAX_HALF_WINDOW + max(_OUT_OFFSET)
 
 
 @dataclass(frozen=True)
@@ -261,7 +263,7 @@ def lip_edges(
 
     if subpixel:
         # Work on the mouth's neighbourhood only.
-        m = _MAX_HALF_WINDOW + max(_OUT_OFFSET)
+        m = PLANE_REACH
         h, w = image.shape[:2]
         ox, oy = max(int(cols.x[first]) - m, 0), max(int(cols.top.min()) - m, 0)
         ex, ey = min(int(cols.x[last]) + m + 1, w), min(int(cols.bottom.max()) + m + 1, h)

@@ -12,9 +12,10 @@ import numpy as np
 
 from lipcap.errors import InputArrayError
 
+from . import kernels
 from .calib import LipCalibration, Roi
 from .classifier import ProbabilityLUT
-from .contour import lip_edges, outline
+from .contour import PLANE_REACH, lip_edges, outline
 from .lighting import LightingCorrection
 from .regions import keep_lip_regions
 from .shape_fit import constrain_edges
@@ -181,8 +182,7 @@ def extract_contour(
         masker = (ProbabilityLUT(calib.classifier) if calib.classifier is not None
                   else (lambda c: lip_mask(c, calib.thresholds)))
     if isinstance(masker, ProbabilityLUT):
-        plane = masker.probability(crop)
-        candidates = plane >= masker.cut
+        plane, candidates = masker.plane_and_candidates(crop, PLANE_REACH)
         if masker.classifier.edge_plane != "probability":
             plane = None  # luma edges (see ColourClassifier.edge_plane)
     else:
@@ -255,6 +255,7 @@ class Extractor:
         if shape_model is not None and shape_model.n_points != n_points:
             raise InputArrayError(f"the lip shape model has {shape_model.n_points}-point contours, "
                                   f"the extractor makes {n_points}")
+        kernels.warm_up()  # compiled loops loaded now, not on the first frames of a live run
         self.calib = calib
         self.shape_model = shape_model
         self.corners = calibrated_corners(calib) if isinstance(corners, str) else corners

@@ -437,3 +437,38 @@ def strided_medians(image, boxes):
                 break
         out[k] = 0.5 * (lo + hi)
     return out, n
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (the first time on a machine: compile, seconds) every kernel for the array kinds the
+    chain hands them — contiguous and strided views, 8-bit and float planes — once per process,
+    so that a live run's first frames do not pay for it."""
+    global _warm
+    if _warm:
+        return
+    frame = np.zeros((12, 16, 3), np.uint8)
+    table = np.zeros(1 << 24, np.uint8)
+    for img in (frame, frame[1:11, 1:15]):
+        lookup_bgr(img, table, np.empty(img.shape[:2], np.uint8))
+        strided_medians(img, np.array([[0, 4, 2, 0, 4, 2]], np.int64))
+    mask = np.zeros((12, 16), bool)
+    mask[3:8, 2:12] = True
+    cols, top, bottom = scan_columns(mask)
+    scan_columns(mask[1:, 1:])
+    lines = column_lines(cols, top, bottom, 0, 0, 5, 5, 4)
+    for plane in (frame[..., 0], frame[1:, 1:, 0], np.zeros((12, 16), np.float32)):
+        refine_lines(plane, *lines, cols.size, 6, (3, 4), (2, 3))
+    x = cols.astype(np.float64)
+    resample_loop(np.r_[0.0, x, 12.0, x[::-1], 0.0], np.r_[5.0, top + 0.0, 5.0, bottom[::-1] + 0.0, 5.0],
+                  cols.size + 1, 4)
+    labels = mask.astype(np.int32)
+    area, _ = region_boxes(labels, 2)
+    paint_labels(labels, area > 0, 0, 0, 15, 11, np.zeros((12, 16), bool))
+    paint_labels(labels, area > 0, 0, 0, 14, 10, np.zeros((12, 16), bool)[1:, 1:])
+    mean = np.zeros(16)
+    fit_edges(x, top + 0.0, bottom + 0.0, np.array([0.0, 5.0]), np.array([12.0, 5.0]), mean,
+              np.eye(16)[:2].copy(), np.zeros(2), True, 8, 3.0, 1.0, 3)
+    _warm = True

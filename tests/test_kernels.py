@@ -104,3 +104,32 @@ def test_strided_medians_match_numpy():
         assert n == len(pix)
         np.testing.assert_array_equal(med, np.median(pix, axis=0))
     assert kernels.strided_medians(img, np.zeros((0, 6), np.int64))[1] == 0
+
+
+def test_candidates_and_plane_equal_the_smoothed_probability():
+    """ProbabilityLUT.plane_and_candidates smooths only round the candidates: the same mask as
+    smoothing everything, and the same plane wherever the contour step reads it."""
+    import dataclasses
+
+    from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
+    from lipcap.hil_sim.synth import generate_sequence
+    from lipcap.host.classifier import ProbabilityLUT
+    from lipcap.host.contour import PLANE_REACH
+
+    frames = list(generate_sequence(8, seed=5))
+    calib = calibrate_thresholds([LabelledFrame(str(k), f.image, f.lip_mask) for k, f in enumerate(frames[:4])]
+                                 ).calibration
+    rng = np.random.default_rng(6)
+    for sigma in (0.8, 1.5):
+        lut = ProbabilityLUT(dataclasses.replace(calib.classifier, smooth_sigma=sigma))
+        images = [f.image for f in frames] + [rng.integers(0, 256, (120, 160, 3)).astype(np.uint8)]
+        images.append(np.zeros((40, 50, 3), np.uint8))  # nothing lip-coloured
+        for img in images:
+            full = lut.probability(img)
+            plane, cand = lut.plane_and_candidates(img, PLANE_REACH)
+            np.testing.assert_array_equal(cand, full >= lut.cut)
+            if cand.any():
+                ys, xs = np.nonzero(cand)
+                y0, x0 = max(ys.min() - PLANE_REACH, 0), max(xs.min() - PLANE_REACH, 0)
+                y1, x1 = ys.max() + PLANE_REACH + 1, xs.max() + PLANE_REACH + 1
+                np.testing.assert_array_equal(plane[y0:y1, x0:x1], full[y0:y1, x0:x1])
