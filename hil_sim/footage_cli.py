@@ -11,7 +11,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
-from lipcap.errors import ConfigError
+from lipcap.errors import ConfigError, InputArrayError
 from lipcap.host.calib import Roi
 from lipcap.host.extract import Extractor
 from lipcap.host.metrics import contour_error, mask_iou, point_to_polyline_distance
@@ -57,6 +57,61 @@ def _scores(res, a):
         return None, None
     return (100 * contour_error(res.contour, a.outer) / a.width,
             100 * float(point_to_polyline_distance(res.contour, a.outer).max()) / a.width)
+
+
+def _column_span(poly: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Highest and lowest ``y`` where the closed polygon ``poly`` (M, 2) crosses each column of
+    ``xs`` (K,): two (K,) arrays, NaN where it does not."""
+    p0, p1 = poly, np.roll(poly, -1, axis=0)
+    x0, x1 = p0[:, 0][None], p1[:, 0][None]
+    x = xs[:, None]
+    hit = ((x0 - x) * (x1 - x) <= 0) & (x0 != x1)
+    t = (x - x0) / np.where(x0 != x1, x1 - x0, 1.0)
+    y = np.where(hit, p0[:, 1][None] + t * (p1[:, 1] - p0[:, 1])[None], np.nan)
+    any_hit = hit.any(axis=1)
+    top = np.where(any_hit, np.min(np.where(hit, y, np.inf), axis=1), np.nan)
+    bottom = np.where(any_hit, np.max(np.where(hit, y, -np.inf), axis=1), np.nan)
+    return top, bottom
+
+
+def edge_bias(contour: np.ndarray, truth: np.ndarray, inner: tuple[float, float] = (0.15, 0.85),
+              step: float = 1.0) -> tuple[float, float]:
+    """Signed vertical offset of a contour's upper and lower edges from a true outline.
+
+    Parameters
+    ----------
+    contour, truth : ndarray, shape (N, 2) and (M, 2)
+        Closed outlines, ``(x, y)`` pixels (``y`` down).
+    inner : (float, float)
+        The columns compared, as fractions of the truth's width from its left end: the middle
+        (the corners, where an edge is steep, are a matter of :mod:`lipcap.host.corners`).
+    step : float
+        Column spacing, pixels.
+
+    Returns
+    -------
+    upper, lower : float
+        Mean ``y`` of the contour minus ``y`` of the truth over those columns, pixels; positive:
+        the contour lies below the truth (a lower edge too low, an upper edge inside the lip).
+
+    Raises
+    ------
+    InputArrayError
+        On malformed outlines or when they share no compared column.
+    """
+    for name, arr in (("contour", contour), ("truth", truth)):
+        arr = np.asarray(arr)
+        if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 3 or not np.isfinite(arr).all():
+            raise InputArrayError(f"{name} must be a finite closed outline of shape (M >= 3, 2), got {arr.shape}")
+    contour, truth = np.asarray(contour, np.float64), np.asarray(truth, np.float64)
+    lo, hi = truth[:, 0].min(), truth[:, 0].max()
+    xs = np.arange(lo + inner[0] * (hi - lo), lo + inner[1] * (hi - lo) + 1e-9, step)
+    ct, cb = _column_span(contour, xs)
+    tt, tb = _column_span(truth, xs)
+    up, low = ct - tt, cb - tb
+    if not (np.isfinite(up).any() and np.isfinite(low).any()):
+        raise InputArrayError("the contour and the true outline share no column in the compared middle")
+    return float(np.nanmean(up)), float(np.nanmean(low))
 
 
 def _held_out(frames, anns, labelled, margin, classifier, mask_corners=None):
@@ -139,6 +194,9 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
                      "worst_point_pct_of_width": None if not res.found else
                      100 * float(point_to_polyline_distance(res.contour, a.outer).max()) / a.width,
                      "lip_width_px": a.width, "placement": a.placement,
+                     # Where the edges lie against the outline (middle columns): + = the contour lower.
+                     **dict(zip(("upper_edge_bias_px", "lower_edge_bias_px"),
+                                edge_bias(res.contour, a.outer) if res.found else (None, None))),
                      "calibrated_on": [b.frame for b in _training(anns, a)]})
         label = f"frame {a.frame} held out: " + (f"{err:.2f} px = {100 * err / a.width:.1f} % of width"
                                                  if err is not None else "not found")
@@ -167,7 +225,9 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
                  else "; calibrated on its own mask: not found")
               + ("" if mask_corners[k][0] is None or mask_corners[k][0] == rows[-1]["error_pct_of_width"] else
                  f" (corners where the mask ends: {mask_corners[k][0]:.1f} %, worst point {mask_corners[k][1]:.1f} %"
-                 + ("" if own_mask_corners is None else f"; own mask {own_mask_corners:.1f} %") + ")"))
+                 + ("" if own_mask_corners is None else f"; own mask {own_mask_corners:.1f} %") + ")")
+              + ("" if not res.found else f"; edges vs the outline (middle, + = lower): upper "
+                 f"{rows[-1]['upper_edge_bias_px']:+.2f} px, lower {rows[-1]['lower_edge_bias_px']:+.2f} px"))
     errs = np.array([r["error_pct_of_width"] for r in rows if r["error_pct_of_width"] is not None])
 
     # The whole clip with thresholds from every annotated frame of one placement.
@@ -214,6 +274,11 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
         per_placement[name] = {"frames": sum(r["placement"] == name for r in rows), "found": len(e),
                                "mean": float(np.mean(e)) if e else None, "max": max(e, default=None),
                                "worst_point": max(w, default=None),
+                               **{f"{k}_edge_bias_px": float(np.mean(v)) if v else None for k, v in
+                                  (("upper", [r["upper_edge_bias_px"] for r in rows if r["placement"] == name
+                                              and r["upper_edge_bias_px"] is not None]),
+                                   ("lower", [r["lower_edge_bias_px"] for r in rows if r["placement"] == name
+                                              and r["lower_edge_bias_px"] is not None]))},
                                "mask_corners_mean": float(np.mean([r["mask_corners_error_pct_of_width"] for r in mc]))
                                if mc else None,
                                "mask_corners_worst_point": max((r["mask_corners_worst_point_pct_of_width"] for r in mc),
@@ -235,6 +300,8 @@ def _evaluate(args: argparse.Namespace, out: Path) -> int:
               f"({p['found']}/{p['frames']} found)"
               + (f"; corners where the mask ends: mean {p['mask_corners_mean']:.2f} %, worst point "
                  f"{p['mask_corners_worst_point']:.1f} %" if p["mask_corners_mean"] is not None else "")
+              + f"; edges vs the outline: upper {p['upper_edge_bias_px']:+.2f} px, lower "
+                f"{p['lower_edge_bias_px']:+.2f} px (mean, + = lower)"
               if p["found"] else f"  {name}: lips found in none")
     print(f"held-out error: mean {summary['held_out_error_pct_of_width']['mean']:.1f} %, max "
           f"{summary['held_out_error_pct_of_width']['max']:.1f} % of the lip width over {errs.size} frames "
