@@ -27,6 +27,7 @@ import numpy as np
 from lipcap.errors import InputArrayError
 
 from . import band_kernels as kernels
+from .kernels import strided_medians
 from .band_light import across_profile, band_weights, light_direction, scan_direction, upsample_cells
 
 # Gains this close to 1 leave the pixels untouched: re-quantising a frame for a
@@ -117,28 +118,6 @@ def apply_gains(crop: np.ndarray, gains: np.ndarray) -> np.ndarray:
     return cv2.transform(crop, np.diag(np.asarray(gains, np.float64)))
 
 
-def channel_medians(pixels: np.ndarray) -> np.ndarray:
-    """Per-channel medians of uint8 pixels by counting (no sort), equal to ``np.median(axis=0)``.
-
-    Parameters
-    ----------
-    pixels : ndarray, shape (n, 3), uint8
-
-    Returns
-    -------
-    ndarray, shape (3,), float64
-    """
-    n = pixels.shape[0]
-    if n == 0:
-        raise InputArrayError("no pixels to take a median of")
-    out = np.empty(3)
-    for k in range(3):
-        c = np.cumsum(np.bincount(pixels[:, k], minlength=256))
-        lo, hi = np.searchsorted(c, [(n - 1) // 2 + 1, n // 2 + 1])  # the two middle order statistics
-        out[k] = 0.5 * (lo + hi)
-    return out
-
-
 def band_samples(shape: tuple[int, int], band: Sequence[int], target: int = 2000) -> list:
     """Strided slices over the band strips that hold about ``target`` pixels (cheap views).
 
@@ -194,7 +173,7 @@ class LightingAdapter:
         self._lo, self._hi = math.log(reference.gain_min), math.log(reference.gain_max)
         self._state: Optional[np.ndarray] = None
         self._t: Optional[float] = None
-        self._band: Optional[list] = None  # strided (rows, cols) slices of the band
+        self._band: Optional[np.ndarray] = None  # (P, 6) strided boxes of the band (kernels.strided_medians)
         self._band_shape: Optional[tuple[int, int]] = None
         self.gains = np.ones(3)
         self.limited = False  # the light is beyond what calibration showed the box can follow
@@ -216,12 +195,14 @@ class LightingAdapter:
         if self._band is None or self._band_shape != crop.shape[:2]:
             # A strided sample of the band: the median of ~2 000 skin pixels is steady to a
             # tenth of a level, and this runs on every frame.
-            self._band = band_samples(crop.shape[:2], self.reference.band)
-            self._band_shape = crop.shape[:2]
-        pixels = np.concatenate([crop[r, c].reshape(-1, 3) for r, c in self._band])
-        if pixels.size == 0:
+            shape = crop.shape[:2]
+            self._band = np.array([[*r.indices(shape[0]), *c.indices(shape[1])]
+                                   for r, c in band_samples(shape, self.reference.band)], np.int64).reshape(-1, 6)
+            self._band_shape = shape
+        medians, n = strided_medians(crop, self._band)  # counting, no gather or sort
+        if n == 0:
             raise InputArrayError("the skin band holds no pixel: is the crop the calibration's ROI?")
-        est = self._log_ref - np.log(np.maximum(channel_medians(pixels), 1.0))
+        est = self._log_ref - np.log(np.maximum(medians, 1.0))
         if self._state is None or t is None or self._t is None or t <= self._t or self.tau == 0:
             self._state = est
         else:

@@ -9,7 +9,7 @@ from lipcap.errors import FileFormatError
 from lipcap.host.calib import LipCalibration
 from lipcap.host.extract import Extractor
 from lipcap.host.lighting import (DEADBAND, LightingAdapter, LightingReference, apply_gains, band_mask,
-                                  band_samples, channel_medians, skin_band_widths)
+                                  band_samples, skin_band_widths)
 from lipcap.host.metrics import contour_error
 
 from lipcap.hil_sim.synth import generate_sequence
@@ -37,10 +37,18 @@ def test_apply_gains_is_per_channel_multiply_round_and_clip():
     assert got[..., 2].max() == 255  # clipped, not wrapped
 
 
-@pytest.mark.parametrize("n", [1, 2, 999, 1000])
-def test_channel_medians_equal_numpy(n):
-    px = np.random.default_rng(n).integers(0, 256, (n, 3), dtype=np.uint8)
-    np.testing.assert_array_equal(channel_medians(px), np.median(px, axis=0))
+@pytest.mark.parametrize("width", [30, 91])
+def test_gains_come_from_the_band_pixels_median(width):
+    """The adapter's gains are reference / median of the band's sampled pixels, per channel
+    (counted over strided boxes, equal to np.median of the gathered pixels)."""
+    rng = np.random.default_rng(width)
+    crop = rng.integers(60, 200, (50, width, 3), dtype=np.uint8)
+    band = (5, 4, 6, 3)
+    ref = LightingReference((120.0, 130.0, 140.0), band, 0.25, 4.0)
+    ad = LightingAdapter(ref, time_constant_s=0.0)
+    ad(crop)
+    px = np.concatenate([crop[r, c].reshape(-1, 3) for r, c in band_samples(crop.shape[:2], band)])
+    np.testing.assert_allclose(ad.gains, np.array(ref.skin_bgr) / np.median(px, axis=0), rtol=1e-12)
 
 
 def test_band_samples_cover_the_band_and_nothing_else():
