@@ -323,7 +323,7 @@ class ProbabilityLUT:
     def probability(self, image: np.ndarray) -> np.ndarray:
         """Lip probability ×255 of each pixel, (H, W) uint8, smoothed as the classifier says."""
         check_bgr_image(image)
-        p = kernels.lookup_bgr(image, self._table, np.empty(image.shape[:2], np.uint8))
+        p = kernels.lookup_bgr(image, self._table, np.empty(image.shape[:2], np.uint8))[0]
         if self.classifier.smooth_sigma > 0:
             p = cv2.GaussianBlur(p, (0, 0), self.classifier.smooth_sigma)
         return p
@@ -338,11 +338,12 @@ class ProbabilityLUT:
         the kernel, needs smoothing. On a rig view that box is the mouth, a fraction of the ROI.
         """
         check_bgr_image(image)
-        p = kernels.lookup_bgr(image, self._table, np.empty(image.shape[:2], np.uint8))
+        p, (x, y, x1, y1) = kernels.lookup_bgr(image, self._table, np.empty(image.shape[:2], np.uint8),
+                                               self.cut)
         sigma = self.classifier.smooth_sigma
         if sigma > 0:
-            x, y, w, h = cv2.boundingRect((p >= self.cut).view(np.uint8))
-            if w:
+            w, h = x1 - x + 1, y1 - y + 1
+            if x1 >= x:
                 r = int(math.ceil(4 * sigma)) + 1  # at least OpenCV's kernel radius (3σ for 8-bit)
                 hh, ww = p.shape
                 grow = r + reach  # exact out to here …

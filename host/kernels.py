@@ -376,7 +376,7 @@ def column_lines(x, top, bottom, ox, oy, row_l, row_r, corner_half):
 
 
 @_jit
-def lookup_bgr(image, table, out):
+def lookup_bgr(image, table, out, cut=256):
     """``out[r, c] = table[B | G << 8 | R << 16]`` of every pixel: a colour lookup table.
 
     Parameters
@@ -385,14 +385,34 @@ def lookup_bgr(image, table, out):
         BGR pixels (a view of a larger frame is fine).
     table : ndarray, shape (2**24,), uint8
     out : ndarray, shape (H, W), uint8
-        Filled and returned.
+        Filled.
+    cut : int
+        Also find the inclusive box of the values ``>= cut`` (256: none can be).
+
+    Returns
+    -------
+    out : ndarray, shape (H, W), uint8
+    box : tuple of 4 ints
+        ``x0, y0, x1, y1`` of the values ``>= cut``; ``x1 < x0`` when there is none.
     """
     h, w, _ = image.shape
+    x0, y0, x1, y1 = w, h, -1, -1
     for r in range(h):
+        row_lo, row_hi = w, -1
         for c in range(w):
-            out[r, c] = table[np.int64(image[r, c, 0]) | (np.int64(image[r, c, 1]) << 8)
-                              | (np.int64(image[r, c, 2]) << 16)]
-    return out
+            v = table[np.int64(image[r, c, 0]) | (np.int64(image[r, c, 1]) << 8)
+                      | (np.int64(image[r, c, 2]) << 16)]
+            out[r, c] = v
+            if v >= cut:
+                row_hi = c
+                if row_lo == w:
+                    row_lo = c
+        if row_hi >= 0:
+            x0, x1 = min(x0, row_lo), max(x1, row_hi)
+            if y1 < 0:
+                y0 = r
+            y1 = r
+    return out, (x0, y0, x1, y1)
 
 
 @_jit
@@ -452,7 +472,7 @@ def warm_up() -> None:
     frame = np.zeros((12, 16, 3), np.uint8)
     table = np.zeros(1 << 24, np.uint8)
     for img in (frame, frame[1:11, 1:15]):
-        lookup_bgr(img, table, np.empty(img.shape[:2], np.uint8))
+        lookup_bgr(img, table, np.empty(img.shape[:2], np.uint8), 128)
         strided_medians(img, np.array([[0, 4, 2, 0, 4, 2]], np.int64))
     mask = np.zeros((12, 16), bool)
     mask[3:8, 2:12] = True

@@ -90,8 +90,11 @@ def test_lookup_bgr_matches_take():
     view = frame[5:40, 7:60]  # a crop, not contiguous
     code = (view[..., 0].astype(np.int64) | (view[..., 1].astype(np.int64) << 8)
             | (view[..., 2].astype(np.int64) << 16))
-    out = kernels.lookup_bgr(view, table, np.empty(view.shape[:2], np.uint8))
+    out, box = kernels.lookup_bgr(view, table, np.empty(view.shape[:2], np.uint8), 250)
     np.testing.assert_array_equal(out, table[code])
+    ys, xs = np.nonzero(out >= 250)
+    assert box == (xs.min(), ys.min(), xs.max(), ys.max())
+    assert kernels.lookup_bgr(view, table, out, 256)[1][2] < 0  # nothing reaches 256
 
 
 def test_strided_medians_match_numpy():
