@@ -28,6 +28,8 @@ import math
 import cv2
 import numpy as np
 
+from .band_kernels import _edge_of_cube  # the one implementation (compiled)
+
 
 def edge_of_cube(anchor: np.ndarray, colour: np.ndarray, margin: float = 8.0) -> np.ndarray:
     """The point where the ray from ``anchor`` through ``colour`` (both (3,), levels) leaves the
@@ -39,17 +41,7 @@ def edge_of_cube(anchor: np.ndarray, colour: np.ndarray, margin: float = 8.0) ->
     nothing about where the light's colour lies and is not used; with no channel left,
     ``colour`` is returned as it is.
     """
-    v = colour - anchor
-    norm = float(np.linalg.norm(v))
-    if norm < 1e-9:
-        return colour.copy()
-    t = math.inf
-    for k in range(3):
-        if v[k] > 0.1 * norm and anchor[k] < 255.0 - margin:
-            t = min(t, (255.0 - anchor[k]) / v[k])
-        elif v[k] < -0.1 * norm and anchor[k] > margin:
-            t = min(t, -anchor[k] / v[k])
-    return colour.copy() if not math.isfinite(t) else anchor + t * v
+    return _edge_of_cube(np.asarray(anchor, np.float64), np.asarray(colour, np.float64), float(margin))
 
 
 def _column_medians(x: np.ndarray) -> np.ndarray:
