@@ -236,26 +236,33 @@ def main_bench_accuracy(args: argparse.Namespace) -> int:
 
 
 def main_bench_link(args: argparse.Namespace) -> int:
-    """Encode+decode throughput and what fits common baud rates."""
+    """Encode+decode throughput and what fits common baud rates, for the pose as ``lipcap run``
+    sends it (COEFFS16, the character's coefficients) and the float32 COEFFS with the lip ones."""
     from lipcap.link.codec import Decoder, coeffs, encode
 
     rng = np.random.default_rng(0)
-    msgs = [coeffs(i % 65536, i * 66_667, rng.normal(size=2), rng.normal(size=3)) for i in range(args.messages)]
-    t0 = time.perf_counter()
-    frames = [encode(m) for m in msgs]
-    t_enc = time.perf_counter() - t0
-    stream = b"".join(frames)
-    dec = Decoder()
-    t0 = time.perf_counter()
-    n = sum(1 for _ in dec.feed(stream))
-    t_dec = time.perf_counter() - t0
-    size = len(stream) / len(frames)
-    print(f"lipcap bench link — {len(msgs)} COEFFS messages (2 character + 3 lip float32)")
-    print(f"  encode {len(msgs) / t_enc:,.0f} msg/s, decode {n / t_dec:,.0f} msg/s "
-          f"({len(stream) / t_dec / 1e6:.1f} MB/s), {size:.0f} bytes per frame on the wire")
-    for baud in (115200, 921600):
-        print(f"  {baud:>7} baud (8N1, {baud // 10} bytes/s): at most {baud / 10 / size:,.0f} messages/s")
-    return 0 if n == len(msgs) else 1
+    ok = True
+    print(f"lipcap bench link — {args.messages} poses of each kind")
+    for label, lip, compact in (("COEFFS16, 2 character values (lipcap run's default)", 0, True),
+                                ("COEFFS, 2 character + 3 lip float32 (--link-lip --link-float32)", 3, False)):
+        msgs = [coeffs(i % 65536, i * 66_667, rng.normal(size=2), rng.normal(size=lip), compact=compact)
+                for i in range(args.messages)]
+        t0 = time.perf_counter()
+        frames = [encode(m) for m in msgs]
+        t_enc = time.perf_counter() - t0
+        stream = b"".join(frames)
+        t0 = time.perf_counter()
+        n = sum(1 for _ in Decoder().feed(stream))
+        t_dec = time.perf_counter() - t0
+        size = len(stream) / len(frames)
+        print(f"  {label}: {size:.0f} bytes per frame on the wire")
+        print(f"    encode {len(msgs) / t_enc:,.0f} msg/s, decode {n / t_dec:,.0f} msg/s "
+              f"({len(stream) / t_dec / 1e6:.1f} MB/s)")
+        for baud in (115200, 921600):
+            print(f"    {baud:>7} baud (8N1, {baud // 10} bytes/s): {size * 10 / baud * 1e3:.2f} ms a frame, "
+                  f"at most {baud / 10 / size:,.0f} messages/s")
+        ok &= n == len(msgs)
+    return 0 if ok else 1
 
 
 def spiked(image: np.ndarray, outline: np.ndarray, lip_mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
