@@ -20,7 +20,7 @@ binary lip masks:
    put in the middle (geometric) of the range of values that give the best
    mean per-frame IoU, so specks are dropped with the widest safety margin.
 4. **Classifier** (``classifier="lab-gmm"``, the default): Gaussian mixtures
-   of the lip and the other ROI colours in L*a*b*
+   of the lip (``LIP_COMPONENTS``) and the other ROI colours in L*a*b*
    (:func:`lipcap.host.classifier.fit_classifier`), whose posterior replaces
    the box at run time; its threshold is the one of 0.35-0.65 that best
    reproduces the masks (mean IoU), then the area threshold is chosen anew
@@ -242,13 +242,19 @@ def _choose_min_area(frames, roi, masker) -> tuple[int, list[float]]:
 
 # Posterior thresholds tried for the classifier (the Bayes choice 0.5 in the middle).
 CLASSIFIER_THRESHOLDS = (0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65)
+# Lip colour components. Three (lit, shaded, the upper lip's highlighted border) fit the py-feat
+# clip better (closed lips held out 1.63 -> 1.52 % of the lip width over four seeds, smile
+# unchanged; synthetic blue p95 0.112 -> 0.092 px) but are tighter round the calibration light:
+# under the moving white band the lips are lost (bench lighting, local band: p95 0.10 -> 10.3 px;
+# two components 5.5 px). One, until a correction makes the band's lips look calibrated.
+LIP_COMPONENTS = 1
 
 
 def _fit_classifier(crops, masks, min_area, max_area):
     """The classifier with, of :data:`CLASSIFIER_THRESHOLDS`, the threshold whose masks agree best
     (mean IoU) with the labelled ones, and the edge plane whose contours follow the labelled
     outlines closer (the outline of a mask is its contour with the mask itself as the edge plane)."""
-    clf = fit_classifier(crops, masks)
+    clf = fit_classifier(crops, masks, k_lip=LIP_COMPONENTS)
     probs = [ProbabilityLUT(clf).probability(c) for c in crops]
     scores = [np.mean([mask_iou(p >= int(np.ceil(t * 255 - 1e-9)), m) for p, m in zip(probs, masks)])
               for t in CLASSIFIER_THRESHOLDS]
