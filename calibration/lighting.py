@@ -120,7 +120,8 @@ def learn_lighting(crops: Sequence[np.ndarray], masks: Sequence[np.ndarray], thr
     poly, residual_max = learn_local(crops, masks, ref)
     ref = replace(ref, skin_poly=poly, local_residual_max=residual_max)
     if poly:
-        ref = replace(ref, local_mix_max=learn_mix_bound(crops, masks, ref, masker, min_area, max_area, base))
+        ref = replace(ref, local_mix_max=learn_mix_bound(crops, masks, ref, masker, min_area, max_area, base),
+                      local_mix_model="band")
     return ref
 
 

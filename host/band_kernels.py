@@ -224,7 +224,7 @@ def _unmix_one(crop, out, y, x, w, c0, c1, c2, w_max, floor):
     """One pixel of the inverse mix, in float32 (rounded to nearest, clipped)."""
     zero, top = np.float32(0.0), np.float32(255.0)
     w = min(max(w, zero), w_max)
-    if w <= floor:
+    if not w > floor:  # also a NaN weight: the pixel stays as it came
         return
     inv = np.float32(1.0) / (np.float32(1.0) - w)
     half = np.float32(0.5)

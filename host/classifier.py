@@ -323,7 +323,7 @@ class ProbabilityLUT:
     def probability(self, image: np.ndarray) -> np.ndarray:
         """Lip probability ×255 of each pixel, (H, W) uint8, smoothed as the classifier says."""
         check_bgr_image(image)
-        p = kernels.lookup_bgr(image, self._table, np.empty(image.shape[:2], np.uint8))[0]
+        p = kernels.lookup_bgr(image, self._table, np.empty(image.shape[:2], np.uint8), 256)[0]
         if self.classifier.smooth_sigma > 0:
             p = cv2.GaussianBlur(p, (0, 0), self.classifier.smooth_sigma)
         return p

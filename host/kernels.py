@@ -471,16 +471,20 @@ def warm_up() -> None:
         return
     frame = np.zeros((12, 16, 3), np.uint8)
     table = np.zeros(1 << 24, np.uint8)
+    table.setflags(write=False)  # as the classifiers' tables are
     for img in (frame, frame[1:11, 1:15]):
         lookup_bgr(img, table, np.empty(img.shape[:2], np.uint8), 128)
         strided_medians(img, np.array([[0, 4, 2, 0, 4, 2]], np.int64))
     mask = np.zeros((12, 16), bool)
     mask[3:8, 2:12] = True
+    for m in (mask, mask[1:, 1:], mask.view(np.uint8), mask.view(np.uint8)[1:, 1:]):
+        scan_columns(m)
     cols, top, bottom = scan_columns(mask)
-    scan_columns(mask[1:, 1:])
     lines = column_lines(cols, top, bottom, 0, 0, 5, 5, 4)
-    for plane in (frame[..., 0], frame[1:, 1:, 0], np.zeros((12, 16), np.float32)):
-        refine_lines(plane, *lines, cols.size, 6, (3, 4), (2, 3))
+    plane = np.zeros((12, 16), np.uint8)  # luma from cvtColor, or a contiguous probability crop
+    for p in (plane, plane[1:, 1:], frame[..., 0], np.zeros((12, 16), np.float32),
+              np.zeros((12, 16), np.float32)[1:, 1:]):
+        refine_lines(p, *lines, cols.size, 6, (3, 4), (2, 3))
     x = cols.astype(np.float64)
     resample_loop(np.r_[0.0, x, 12.0, x[::-1], 0.0], np.r_[5.0, top + 0.0, 5.0, bottom[::-1] + 0.0, 5.0],
                   cols.size + 1, 4)

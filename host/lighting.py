@@ -18,6 +18,7 @@ pixels wide, which held no lip pixel in any calibration frame.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
@@ -67,6 +68,10 @@ class LightingReference:
         towards yellow, green and white); beyond it the frame is flagged uncorrectable. 0: not
         checked (older files). Files written before the band model hold the offset model's
         bound (~0.55 on the synthetic speaker, against ~0.8 now): recalibrate.
+    local_mix_model : str
+        The local model whose estimate ``local_mix_max`` is ("band"); empty in files written
+        before the band model, whose bound is the offset model's estimate: the band model does
+        not compare its own estimate with that bound (it warns once: recalibrate).
     """
 
     skin_bgr: tuple[float, float, float]
@@ -77,6 +82,7 @@ class LightingReference:
     skin_poly: tuple[float, ...] = ()
     local_residual_max: float = 0.0
     local_mix_max: float = 0.0
+    local_mix_model: str = ""
 
     def __post_init__(self) -> None:
         if any(not (math.isfinite(v) and 0 < v <= 255) for v in self.skin_bgr):
@@ -89,6 +95,9 @@ class LightingReference:
             raise ValueError(f"local_residual_max must be >= 0, got {self.local_residual_max}")
         if not 0.0 <= self.local_mix_max < 1.0:
             raise ValueError(f"local_mix_max must be in [0, 1), got {self.local_mix_max}")
+        if self.local_mix_model not in ("", *LOCAL_MODELS):
+            raise ValueError(f"local_mix_model must be one of {', '.join(LOCAL_MODELS)} (or empty), "
+                             f"got {self.local_mix_model!r}")
         if not (0 < self.gain_min <= 1.0 <= self.gain_max):
             raise ValueError(f"need 0 < gain_min <= 1 <= gain_max, got {self.gain_min}, {self.gain_max}")
 
@@ -465,6 +474,7 @@ class LocalLightingAdapter:
         if time_constant_s < 0:
             raise ValueError("time_constant_s must be >= 0")
         self.reference, self.model, self.tau, self.deadband = reference, model, time_constant_s, deadband
+        self._warned_bound = False
         # ``lip_test(pixels) -> bool mask``: the extraction's classifier. Samples it calls lip are
         # never taken for skin, whatever the previous frame's mask said (a mouth that moved).
         self.lip_test = None
@@ -586,11 +596,25 @@ class LocalLightingAdapter:
         max_mix = float(mix_weight(varying, self._skin)[seen].max())
         residual = self.residual(d)
         ref = self.reference
-        uncorrectable = ((ref.local_mix_max > 0 and max_mix > ref.local_mix_max)
+        uncorrectable = ((self._mix_bound() > 0 and max_mix > self._mix_bound())
                          or (self.model == "mix" and max_mix > 1.0 - 1.0 / ref.gain_max)  # its gain 1/(1-w)
                          or (ref.local_residual_max > 0 and residual > ref.local_residual_max))
         self.fit = LocalFit(True, bool(uncorrectable), spread, max_mix, residual)
         return apply_field(crop, G, B)
+
+    def _mix_bound(self) -> float:
+        """The calibrated mix bound if it was measured the way this model measures the mix: the
+        band model's own estimate, or the older cell estimate the other models share (files
+        written before the band model, ``local_mix_model`` empty); else 0 (not checked)."""
+        ref = self.reference
+        made_by = ref.local_mix_model or "offset"
+        if (made_by == "band") == (self.model == "band"):
+            return ref.local_mix_max
+        if ref.local_mix_max > 0 and not self._warned_bound:
+            warnings.warn(f"the calibration's light-mix bound was measured with the {made_by!r} model, "
+                          f"not {self.model!r}: it is not checked; recalibrate to restore it", stacklevel=3)
+            self._warned_bound = True
+        return 0.0
 
     def _band(self, crop: np.ndarray, d: np.ndarray, seen: np.ndarray, spread: float,
               t: Optional[float]) -> np.ndarray:
@@ -637,7 +661,7 @@ class LocalLightingAdapter:
         field = (1.0 - w_cells)[..., None] * (np.asarray(g, np.float32) * self._skin) + w_cells[..., None] * Cf
         residual = self.residual(field - self._skin)
         ref = self.reference
-        uncorrectable = ((ref.local_mix_max > 0 and max_mix > ref.local_mix_max)
+        uncorrectable = ((self._mix_bound() > 0 and max_mix > self._mix_bound())
                          or max_mix > 1.0 - 1.0 / ref.gain_max  # the inverse's gain 1/(1-w)
                          or (ref.local_residual_max > 0 and residual > ref.local_residual_max))
         self.fit = LocalFit(True, bool(uncorrectable), spread, max_mix, residual)

@@ -92,7 +92,8 @@ def constrain_edges(edges: LipEdges, model: LipShapeModel,
     top, bottom, replaced = kernels.fit_edges(
         np.ascontiguousarray(edges.x, np.float64), np.ascontiguousarray(edges.top, np.float64),
         np.ascontiguousarray(edges.bottom, np.float64), np.asarray(edges.left, np.float64),
-        np.asarray(edges.right, np.float64), model.mean, np.ascontiguousarray(model.components),
+        np.asarray(edges.right, np.float64), np.ascontiguousarray(model.mean, np.float64),
+        np.ascontiguousarray(model.components, np.float64),
         np.asarray(model.origin, np.float64), model.normalisation == "corners", model.n_points,
         float(config.k), float(config.min_outlier_px), int(config.iterations))
     columns = 2 * edges.x.size

@@ -273,7 +273,10 @@ def parse_payload(p: bytes) -> Message | str:
         nc, nl = body[0], body[1]
         if nc < 1 or len(body) != 2 + 2 * (nc + nl):
             return "bad_length"
-        values = tuple(k / FIXED16_SCALE for k in struct.unpack_from(f"<{nc + nl}h", body, 2))
+        ints = struct.unpack_from(f"<{nc + nl}h", body, 2)
+        if -32768 in ints:  # never sent (the range is symmetric): a damaged or foreign frame
+            return "out_of_range"
+        values = tuple(k / FIXED16_SCALE for k in ints)
         return Message(COEFFS, seq, ts, flags, values[:nc], values[nc:], compact=True)
     if mtype == STATUS:
         if len(body) != 1:
@@ -299,6 +302,7 @@ class DecoderStats:
     bad_version: int = 0
     unknown_type: int = 0
     non_finite: int = 0
+    out_of_range: int = 0  # a COEFFS16 value of -32768, which no sender sends
     oversize: int = 0
     seq_gaps: int = 0  # messages missing between consecutive sequence numbers
     bytes_in: int = 0
@@ -307,12 +311,13 @@ class DecoderStats:
     @property
     def dropped(self) -> int:
         return (self.crc_errors + self.cobs_errors + self.bad_length + self.bad_version
-                + self.unknown_type + self.non_finite + self.oversize)
+                + self.unknown_type + self.non_finite + self.out_of_range + self.oversize)
 
     def summary(self) -> str:
         return (f"{self.frames} messages, {self.bytes_in} bytes; dropped: {self.crc_errors} CRC, "
                 f"{self.cobs_errors} COBS, {self.bad_length} length, {self.bad_version} version, "
-                f"{self.unknown_type} type, {self.non_finite} non-finite, {self.oversize} oversize; "
+                f"{self.unknown_type} type, {self.non_finite} non-finite, {self.out_of_range} out of range, "
+                f"{self.oversize} oversize; "
                 f"{self.seq_gaps} lost by sequence number")
 
 

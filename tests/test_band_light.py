@@ -215,3 +215,25 @@ def test_band_model_weights_match_the_true_band_inside_the_mouth(natural):
     mouth = ~np.isfinite(ad.measure(lit, mask)[..., 0])
     assert mouth.sum() >= 10 and truth[mouth].max() > 0.3  # the band is over the mouth …
     assert np.abs(ad.weights[mouth] - truth[mouth]).max() < 0.08  # … and its weight known there
+
+
+def test_a_mix_bound_from_before_the_band_model_is_not_applied_to_it():
+    """Files written before the band model hold the offset model's mix estimate as the bound: the
+    band model does not compare its own (larger) estimate with it, and says so once."""
+    import warnings
+
+    from lipcap.host.lighting import LightingReference, LocalLightingAdapter
+
+    old = LightingReference((120.0, 130.0, 140.0), (4, 4, 4, 4), local_mix_max=0.55)
+    new = LightingReference((120.0, 130.0, 140.0), (4, 4, 4, 4), local_mix_max=0.8, local_mix_model="band")
+    band = LocalLightingAdapter(old, model="band")
+    with pytest.warns(UserWarning, match="recalibrate"):
+        assert band._mix_bound() == 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert band._mix_bound() == 0.0  # warned once
+    assert LocalLightingAdapter(old, model="offset")._mix_bound() == 0.55
+    assert LocalLightingAdapter(new, model="band")._mix_bound() == 0.8
+    assert LocalLightingAdapter(new, model="offset")._mix_bound() == 0.0
+    with pytest.raises(ValueError, match="local_mix_model"):
+        LightingReference((120.0, 130.0, 140.0), (4, 4, 4, 4), local_mix_model="banded")

@@ -341,9 +341,10 @@ def test_corrupted_coeffs16_frames_are_dropped_and_counted():
     flipped[10] ^= 0x04
     assert list(d.feed(bytes(flipped))) == [] and d.stats.crc_errors == 1
     assert [m.character for m in d.feed(good)] == [(1.5, -0.25)]
-    # -32768 is never sent, and harmless from another sender: the value -8.0
-    (m,) = d.feed(_frame(head + bytes([1, 0]) + struct.pack("<h", -32768)))
-    assert m.character == (-8.0,)
+    # -32768 is never sent (the range is symmetric, so every decoded pose re-encodes to its own
+    # bytes): a frame holding it is dropped and counted
+    assert list(d.feed(_frame(head + bytes([1, 1]) + struct.pack("<hh", 7, -32768)))) == []
+    assert d.stats.out_of_range == 1 and d.stats.dropped == len(cases) + 2
 
 
 def test_an_unknown_type_is_still_counted():
