@@ -71,3 +71,23 @@ def test_config_rejects_nonsense():
         ShapeFitConfig(k=0)
     with pytest.raises(ValueError):
         ShapeFitConfig(iterations=0)
+
+
+def test_a_float32_model_file_fits_the_same(setup, tmp_path):
+    """A lip model saved with float32 arrays (another tool's) loads and constrains like the float64 one."""
+    import dataclasses
+
+    from lipcap.host.shape_model import LipShapeModel
+
+    calib, _, _, model = setup
+    f32 = dataclasses.replace(model, mean=model.mean.astype(np.float32),
+                              components=model.components.astype(np.float32), std=model.std.astype(np.float32))
+    f32.save(tmp_path / "f32.npz")
+    loaded = LipShapeModel.load(tmp_path / "f32.npz")
+    a = Extractor(calib, adapt_lighting=False, shape_model=model)
+    b = Extractor(calib, adapt_lighting=False, shape_model=loaded)
+    for f in generate_sequence(3, seed=202, subject=3):
+        img = _spiked(f)
+        ra, rb = a(img), b(img)
+        assert ra.shape_replaced == rb.shape_replaced
+        np.testing.assert_allclose(ra.contour, rb.contour, atol=1e-3)
