@@ -152,7 +152,7 @@ def score(calib, method: str, images, outlines, fps: float = FPS) -> dict:
 
 def main_bench_lighting(args: argparse.Namespace) -> int:
     pinned = _pin_one_core()
-    recording = getattr(args, "recording", False)
+    recording = getattr(args, "bundled", False)
     calib = calibrate_recording() if recording else calibrate()
     what = ("the bundled recording, calibrated as lipcap demo does (automatic masks on 12 frames); its "
             "120 frames per condition" if recording else

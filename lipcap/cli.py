@@ -388,8 +388,9 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     li.add_argument("--methods", nargs="+",
                     choices=["fixed", "global", "local band", "local offset", "local gain", "local mix"],
                     help="corrections compared (default all)")
-    li.add_argument("--recording", action="store_true",
-                    help="the bundled recording (calibrated as lipcap demo does) instead of synthetic frames")
+    li.add_argument("--bundled", action="store_true",
+                    help="the bundled recording (calibrated as lipcap demo does, the simulated device's "
+                         "seeded band) instead of synthetic frames")
     li.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     li.set_defaults(func=_run("lipcap.host.bench_lighting", "main_bench_lighting"))
     mo = bsub.add_parser(
