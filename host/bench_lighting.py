@@ -11,7 +11,7 @@ calibrated in plain light on 15 frames of another sequence, then extracted under
 with no adaptation (the calibrated box/classifier as is), the global per-channel gains, and the
 local correction (:class:`lipcap.host.lighting.LocalLightingAdapter`) in each of its models
 (``band``, the default: the band's colour and weight fitted on the skin and undone exactly;
-``offset``, ``gain``, ``mix``: the earlier models). With ``--recording`` the test frames are the
+``offset``, ``gain``, ``mix``: the earlier models). With ``--bundled`` the test frames are the
 bundled recording's instead (120 frames, its true outlines), calibrated as ``lipcap demo`` does
 (automatic masks on 12 of its frames), under the simulated device's faults (``--light-band``:
 the seeded band, tilt and phase from seed 0).
