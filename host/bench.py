@@ -23,15 +23,36 @@ from tqdm import tqdm
 from lipcap.versioned_json import atomic_write
 
 from .calib import Roi
-from .contour import outer_contour
 from .extract import Extractor, crop_roi
 from .hsi import bgr_to_hsi
 from .metrics import contour_error
 from .threshold import threshold_hsi
 
 
+def _reference_contour(kept: np.ndarray, n_points: int) -> np.ndarray | None:
+    """Pixel-level outer contour in plain NumPy: column scan by ``argmax``, left corner → upper
+    edge → right corner → lower edge, each half resampled by arc length with ``np.interp``
+    (what :func:`lipcap.host.contour.outer_contour` computes with ``subpixel=False``)."""
+    has = kept.any(axis=0)
+    cols = np.flatnonzero(has)
+    if cols.size < 2:
+        return None
+    top = kept.argmax(axis=0)[cols].astype(np.float64)
+    bottom = (kept.shape[0] - 1 - kept[::-1].argmax(axis=0))[cols].astype(np.float64)
+    x = cols.astype(np.float64)
+    left, right = (x[0], 0.5 * (top[0] + bottom[0])), (x[-1], 0.5 * (top[-1] + bottom[-1]))
+    xs = np.concatenate([[left[0]], x, [right[0]], x[::-1], [left[0]]])
+    ys = np.concatenate([[left[1]], top, [right[1]], bottom[::-1], [left[1]]])
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))])
+    half, split = n_points // 2, s[x.size + 1]
+    frac = np.arange(half) / half
+    t = np.concatenate([frac * split, split + frac * (s[-1] - split)])
+    return np.stack([np.interp(t, s, xs), np.interp(t, s, ys)], axis=1)
+
+
 def reference_chain(image: np.ndarray, calib) -> np.ndarray | None:
-    """The same steps written plainly (the baseline the fast chain is compared with)."""
+    """The same steps written plainly in NumPy and OpenCV, nothing compiled of lipcap's own (the
+    baseline the fast chain is compared with)."""
     crop = crop_roi(image, calib.roi)
     mask = threshold_hsi(bgr_to_hsi(crop), calib.thresholds).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
@@ -40,7 +61,7 @@ def reference_chain(image: np.ndarray, calib) -> np.ndarray | None:
     kept = keep[labels]
     if not kept.any():
         return None
-    return outer_contour(crop, kept, 200, subpixel=False)
+    return _reference_contour(kept, 200)
 
 
 def _pin_one_core() -> str:

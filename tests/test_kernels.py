@@ -136,3 +136,18 @@ def test_candidates_and_plane_equal_the_smoothed_probability():
                 y0, x0 = max(ys.min() - PLANE_REACH, 0), max(xs.min() - PLANE_REACH, 0)
                 y1, x1 = ys.max() + PLANE_REACH + 1, xs.max() + PLANE_REACH + 1
                 np.testing.assert_array_equal(plane[y0:y1, x0:x1], full[y0:y1, x0:x1])
+
+
+def test_the_benchmark_reference_contour_is_the_pixel_contour():
+    """`lipcap bench extract`'s plain-NumPy reference computes what the compiled pixel-level
+    contour does, so the speed ratio compares the same work."""
+    from lipcap.host.bench import _reference_contour
+    from lipcap.host.contour import outer_contour
+
+    for m in _masks(7):
+        img = np.zeros((*m.shape, 3), np.uint8)
+        a, b = _reference_contour(m, 40), outer_contour(img, m, 40, subpixel=False)
+        if b is None:
+            assert a is None
+        else:
+            np.testing.assert_allclose(a, b, atol=1e-9)
