@@ -267,7 +267,7 @@ def lip_edges(
         h, w = image.shape[:2]
         ox, oy = max(int(cols.x[first]) - m, 0), max(int(cols.top.min()) - m, 0)
         ex, ey = min(int(cols.x[last]) + m + 1, w), min(int(cols.bottom.max()) + m + 1, h)
-        crop = np.ascontiguousarray(image[oy:ey, ox:ex])
+        crop = image[oy:ey, ox:ex]  # a view: OpenCV and the kernels read strided rows
         c = cols.x.size
         row_l, row_r = int(round(left[1])), int(round(right[1]))
         # Lines: every column from the top, every column from the bottom, the two corner rows.
