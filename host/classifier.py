@@ -344,7 +344,7 @@ class ProbabilityLUT:
         if sigma > 0:
             w, h = x1 - x + 1, y1 - y + 1
             if x1 >= x:
-                r = int(math.ceil(4 * sigma)) + 1  # at least OpenCV's kernel radius (3σ for 8-bit)
+                r = (int(round(sigma * 6 + 1)) | 1) // 2  # radius of OpenCV's 8-bit kernel: cvRound(6σ + 1) | 1 taps
                 hh, ww = p.shape
                 grow = r + reach  # exact out to here …
                 ix0, iy0 = max(x - grow, 0), max(y - grow, 0)

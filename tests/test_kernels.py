@@ -123,18 +123,24 @@ def test_candidates_and_plane_equal_the_smoothed_probability():
     calib = calibrate_thresholds([LabelledFrame(str(k), f.image, f.lip_mask) for k, f in enumerate(frames[:4])]
                                  ).calibration
     rng = np.random.default_rng(6)
-    for sigma in (0.8, 1.5):
+    for sigma in (0.8, 1.0, 1.5, 2.5):
         lut = ProbabilityLUT(dataclasses.replace(calib.classifier, smooth_sigma=sigma))
         images = [f.image for f in frames] + [rng.integers(0, 256, (120, 160, 3)).astype(np.uint8)]
         images.append(np.zeros((40, 50, 3), np.uint8))  # nothing lip-coloured
+        raw = ProbabilityLUT(dataclasses.replace(lut.classifier, smooth_sigma=0.0))
+        impulse = np.zeros((41, 41), np.uint8)
+        impulse[20, 20] = 255
+        support = 20 - int(np.flatnonzero(cv2.GaussianBlur(impulse, (0, 0), sigma)[20]).min())
         for img in images:
             full = lut.probability(img)
             plane, cand = lut.plane_and_candidates(img, PLANE_REACH)
             np.testing.assert_array_equal(cand, full >= lut.cut)
-            if cand.any():
-                ys, xs = np.nonzero(cand)
-                y0, x0 = max(ys.min() - PLANE_REACH, 0), max(xs.min() - PLANE_REACH, 0)
-                y1, x1 = ys.max() + PLANE_REACH + 1, xs.max() + PLANE_REACH + 1
+            seeds = raw.probability(img) >= lut.cut  # a candidate lies within the kernel of one
+            if seeds.any():
+                ys, xs = np.nonzero(seeds)
+                grow = support + PLANE_REACH
+                y0, x0 = max(ys.min() - grow, 0), max(xs.min() - grow, 0)
+                y1, x1 = ys.max() + grow + 1, xs.max() + grow + 1
                 np.testing.assert_array_equal(plane[y0:y1, x0:x1], full[y0:y1, x0:x1])
 
 
@@ -151,3 +157,31 @@ def test_the_benchmark_reference_contour_is_the_pixel_contour():
             assert a is None
         else:
             np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_smoothing_window_is_exact_on_a_textured_plane():
+    """Below-cut texture all round the lips (as real skin has): the windowed smoothing still gives
+    the full smoothing's values within reach of every seed, for each kernel size."""
+    import dataclasses
+
+    from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
+    from lipcap.hil_sim.synth import generate_sequence
+    from lipcap.host.classifier import ProbabilityLUT
+    from lipcap.host.contour import PLANE_REACH
+
+    f = next(iter(generate_sequence(1, seed=5)))
+    clf = calibrate_thresholds([LabelledFrame("0", f.image, f.lip_mask)]).calibration.classifier
+    rng = np.random.default_rng(8)
+    img = np.zeros((200, 260, 3), np.uint8)
+    img[..., 0] = rng.integers(0, 150, img.shape[:2])  # "probability" = the blue channel, below the cut
+    img[80:110, 90:170, 0] = 255  # the lips
+    for sigma in (0.8, 1.0, 1.5, 2.5):
+        lut = ProbabilityLUT(dataclasses.replace(clf, smooth_sigma=sigma))
+        lut._table = (np.arange(1 << 24) & 0xFF).astype(np.uint8)  # table[B | G << 8 | R << 16] = B
+        lut.cut = 200
+        full = lut.probability(img)
+        plane, cand = lut.plane_and_candidates(img, PLANE_REACH)
+        np.testing.assert_array_equal(cand, full >= 200)
+        grow = int(np.ceil(3 * sigma)) + PLANE_REACH  # the kernel's reach and the contour's
+        np.testing.assert_array_equal(plane[80 - grow : 110 + grow, 90 - grow : 170 + grow],
+                                      full[80 - grow : 110 + grow, 90 - grow : 170 + grow])
