@@ -256,27 +256,22 @@ def parse_payload(p: bytes) -> Message | str:
     if version != PROTOCOL_VERSION:
         return "bad_version"
     body = p[HEADER.size :]
-    if mtype == COEFFS:
+    if mtype in (COEFFS, COEFFS16):
+        size, code = (4, "f") if mtype == COEFFS else (2, "h")
         if len(body) < 2:
             return "bad_length"
         nc, nl = body[0], body[1]
-        if nc < 1 or len(body) != 2 + 4 * (nc + nl):
+        if nc < 1 or len(body) != 2 + size * (nc + nl):
             return "bad_length"
-        values = struct.unpack_from(f"<{nc + nl}f", body, 2)
-        # float32s summed as doubles cannot overflow: the sum is finite unless a value is not
-        if not math.isfinite(sum(values)):
-            return "non_finite"
-        return Message(COEFFS, seq, ts, flags, values[:nc], values[nc:])
-    if mtype == COEFFS16:
-        if len(body) < 2:
-            return "bad_length"
-        nc, nl = body[0], body[1]
-        if nc < 1 or len(body) != 2 + 2 * (nc + nl):
-            return "bad_length"
-        ints = struct.unpack_from(f"<{nc + nl}h", body, 2)
-        if -32768 in ints:  # never sent (the range is symmetric): a damaged or foreign frame
+        raw = struct.unpack_from(f"<{nc + nl}{code}", body, 2)
+        if mtype == COEFFS:
+            # float32s summed as doubles cannot overflow: the sum is finite unless a value is not
+            if not math.isfinite(sum(raw)):
+                return "non_finite"
+            return Message(COEFFS, seq, ts, flags, raw[:nc], raw[nc:])
+        if -32768 in raw:  # never sent (the range is symmetric): a damaged or foreign frame
             return "out_of_range"
-        values = tuple(k / FIXED16_SCALE for k in ints)
+        values = tuple(k / FIXED16_SCALE for k in raw)
         return Message(COEFFS, seq, ts, flags, values[:nc], values[nc:], compact=True)
     if mtype == STATUS:
         if len(body) != 1:
