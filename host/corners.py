@@ -25,12 +25,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
-import numba
 import numpy as np
 
 from lipcap.errors import InputArrayError
 
 from .contour import LipEdges
+from .kernels import compiled
 from .validate import check_bgr_image
 
 # Where the walk starts: this fraction of the mouth's width inside the mask's end (inside, the
@@ -73,8 +73,7 @@ class Corner:
     depth: float
 
 
-# cache=True: compiled once per machine (under __pycache__); later processes load it in milliseconds.
-_jit = numba.njit(cache=True, nogil=True, boundscheck=False)
+_jit = compiled
 
 
 @_jit

@@ -12,8 +12,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-# cache=True: compiled once per machine (under __pycache__), later processes load it in milliseconds.
-_jit = numba.njit(cache=True, nogil=True, boundscheck=False)
+#: How every compiled loop of lipcap is compiled (also host/corners.py, host/band_kernels.py):
+#: cache=True compiles once per machine (under __pycache__), later processes load it in milliseconds.
+compiled = numba.njit(cache=True, nogil=True, boundscheck=False)
+_jit = compiled
 
 
 @_jit
