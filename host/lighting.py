@@ -612,7 +612,8 @@ class LocalLightingAdapter:
             return ref.local_mix_max
         if ref.local_mix_max > 0 and not self._warned_bound:
             warnings.warn(f"the calibration's light-mix bound was measured with the {made_by!r} model, "
-                          f"not {self.model!r}: it is not checked; recalibrate to restore it", stacklevel=3)
+                          f"not {self.model!r}: it is not checked (recalibrate, or correct with the {made_by!r} model)",
+                          stacklevel=3)
             self._warned_bound = True
         return 0.0
 

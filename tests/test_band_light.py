@@ -228,12 +228,13 @@ def test_a_mix_bound_from_before_the_band_model_is_not_applied_to_it():
     new = LightingReference((120.0, 130.0, 140.0), (4, 4, 4, 4), local_mix_max=0.8, local_mix_model="band")
     band = LocalLightingAdapter(old, model="band")
     with pytest.warns(UserWarning, match="recalibrate"):
-        assert band._mix_bound() == 0.0
+        assert band._mix_bound() == 0.0  # the file's bound is the offset model's
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert band._mix_bound() == 0.0  # warned once
     assert LocalLightingAdapter(old, model="offset")._mix_bound() == 0.55
     assert LocalLightingAdapter(new, model="band")._mix_bound() == 0.8
-    assert LocalLightingAdapter(new, model="offset")._mix_bound() == 0.0
+    with pytest.warns(UserWarning, match="'band' model"):
+        assert LocalLightingAdapter(new, model="offset")._mix_bound() == 0.0
     with pytest.raises(ValueError, match="local_mix_model"):
         LightingReference((120.0, 130.0, 140.0), (4, 4, 4, 4), local_mix_model="banded")
