@@ -400,20 +400,24 @@ def lookup_bgr(image, table, out, cut=256):
     h, w, _ = image.shape
     x0, y0, x1, y1 = w, h, -1, -1
     for r in range(h):
-        row_lo, row_hi = w, -1
+        top = 0  # the row's largest value: a branch per pixel would cost more than the lookup
         for c in range(w):
             v = table[np.int64(image[r, c, 0]) | (np.int64(image[r, c, 1]) << 8)
                       | (np.int64(image[r, c, 2]) << 16)]
             out[r, c] = v
-            if v >= cut:
-                row_hi = c
-                if row_lo == w:
-                    row_lo = c
-        if row_hi >= 0:
-            x0, x1 = min(x0, row_lo), max(x1, row_hi)
+            top = max(top, v)
+        if top >= cut:  # a row holding a value at or above the cut: its first and last
             if y1 < 0:
                 y0 = r
             y1 = r
+            c = 0
+            while out[r, c] < cut:
+                c += 1
+            x0 = min(x0, c)
+            c = w - 1
+            while out[r, c] < cut:
+                c -= 1
+            x1 = max(x1, c)
     return out, (x0, y0, x1, y1)
 
 
