@@ -179,8 +179,9 @@ class LightingAdapter:
         self.reference = reference
         self.tau = time_constant_s
         self._log_ref = np.log(np.asarray(reference.skin_bgr, np.float64))
+        self._log_ref_list = [float(v) for v in self._log_ref]
         self._lo, self._hi = math.log(reference.gain_min), math.log(reference.gain_max)
-        self._state: Optional[np.ndarray] = None
+        self._state: Optional[list] = None  # log gains B, G, R, smoothed
         self._t: Optional[float] = None
         self._band: Optional[np.ndarray] = None  # (P, 6) strided boxes of the band (kernels.strided_medians)
         self._band_shape: Optional[tuple[int, int]] = None
@@ -211,16 +212,19 @@ class LightingAdapter:
         medians, n = strided_medians(crop, self._band)  # counting, no gather or sort
         if n == 0:
             raise InputArrayError("the skin band holds no pixel: is the crop the calibration's ROI?")
-        est = self._log_ref - np.log(np.maximum(medians, 1.0))
+        # Three numbers: plain floats, not array calls (this runs on every frame).
+        est = [ref - math.log(max(float(m), 1.0)) for ref, m in zip(self._log_ref_list, medians)]
         if self._state is None or t is None or self._t is None or t <= self._t or self.tau == 0:
-            self._state = est
+            state = est
         else:
             a = 1.0 - math.exp(-(t - self._t) / self.tau)
-            self._state = self._state + a * (est - self._state)
-        self._t = t
-        self.limited = bool(np.any(self._state < self._lo) or np.any(self._state > self._hi))
-        self.gains = np.exp(np.clip(self._state, self._lo, self._hi))
-        if np.all(np.abs(self.gains - 1.0) < DEADBAND):
+            state = [s + a * (e - s) for s, e in zip(self._state, est)]
+        self._state, self._t = state, t
+        lo, hi = self._lo, self._hi
+        self.limited = any(v < lo or v > hi for v in state)
+        gains = [math.exp(min(max(v, lo), hi)) for v in state]
+        self.gains = np.array(gains)
+        if all(abs(g - 1.0) < DEADBAND for g in gains):
             return crop
         return apply_gains(crop, self.gains)
 
