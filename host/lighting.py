@@ -178,8 +178,7 @@ class LightingAdapter:
             raise ValueError("time_constant_s must be >= 0")
         self.reference = reference
         self.tau = time_constant_s
-        self._log_ref = np.log(np.asarray(reference.skin_bgr, np.float64))
-        self._log_ref_list = [float(v) for v in self._log_ref]
+        self._log_ref = [math.log(float(v)) for v in reference.skin_bgr]
         self._lo, self._hi = math.log(reference.gain_min), math.log(reference.gain_max)
         self._state: Optional[list] = None  # log gains B, G, R, smoothed
         self._t: Optional[float] = None
@@ -213,7 +212,7 @@ class LightingAdapter:
         if n == 0:
             raise InputArrayError("the skin band holds no pixel: is the crop the calibration's ROI?")
         # Three numbers: plain floats, not array calls (this runs on every frame).
-        est = [ref - math.log(max(float(m), 1.0)) for ref, m in zip(self._log_ref_list, medians)]
+        est = [ref - math.log(max(float(m), 1.0)) for ref, m in zip(self._log_ref, medians)]
         if self._state is None or t is None or self._t is None or t <= self._t or self.tau == 0:
             state = est
         else:
