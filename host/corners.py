@@ -45,6 +45,10 @@ HALF = 0.5
 # The valley must be this much darker than the skin beyond it (0-255 luma), else the corner
 # is left where the mask put it.
 MIN_DEPTH = 20.0
+#: Blur of the luma the valley is followed in (pixels), and the reach of OpenCV's float kernel for
+#: it (cvRound(8σ + 1) | 1 taps).
+LUMA_SIGMA = 0.8
+LUMA_BLUR_RADIUS = (int(round(LUMA_SIGMA * 8 + 1)) | 1) // 2
 # Taper of the edges onto the corner: offset from the corner row ∝ (distance to corner)^p.
 # 1 is a straight line; lips round off towards the corner, a little fuller than straight.
 TAPER_POWER = 0.7
@@ -226,17 +230,28 @@ def find_corners(image: np.ndarray, edges: LipEdges) -> tuple[Corner | None, Cor
     h, w = image.shape[:2]
     width = float(edges.x[-1] - edges.x[0])
     reach = max(4, round(MAX_REACH * width)) + 2
-    # Luma of the mouth's neighbourhood only, lightly blurred (H.264 noise).
+    # Luma of the mouth's neighbourhood, lightly blurred (H.264 noise) — only round its two ends,
+    # which is all the walks read: each end's window reaches LUMA_BLUR_RADIUS past the last
+    # column its walk reads towards the middle, so the values read are those of blurring the
+    # whole neighbourhood.
     ox, oy = max(int(edges.x[0]) - reach, 0), max(int(np.floor(edges.top.min())) - 2, 0)
     ex, ey = min(int(edges.x[-1]) + reach + 1, w), min(int(np.ceil(edges.bottom.max())) + 3, h)
-    luma = cv2.GaussianBlur(cv2.cvtColor(np.ascontiguousarray(image[oy:ey, ox:ex]), cv2.COLOR_BGR2GRAY)
-                            .astype(np.float32), (0, 0), 0.8)
     x, top, bottom = edges.x - ox, edges.top - oy, edges.bottom - oy
+    inside = min(max(3, round(START_INSIDE * width)), x.size)  # where the walks start (as _walk)
+    left_end = int(x[inside - 1]) + 1 + LUMA_BLUR_RADIUS
+    right_start = int(x[x.size - inside]) - LUMA_BLUR_RADIUS
+    windows = (((0, left_end), (right_start, ex - ox)) if left_end < right_start
+               else ((0, ex - ox), (0, ex - ox)))
+    lumas = {}
     out = []
-    for side in (-1, 1):
-        cols, rows, vals, _ = _walk(luma, x, top, bottom, side, START_INSIDE, MAX_REACH)
+    for side, (w0, w1) in zip((-1, 1), windows):
+        if (w0, w1) not in lumas:
+            lumas[w0, w1] = cv2.GaussianBlur(cv2.cvtColor(image[oy:ey, ox + w0 : ox + w1], cv2.COLOR_BGR2GRAY)
+                                             .astype(np.float32), (0, 0), LUMA_SIGMA)
+        cols, rows, vals, _ = _walk(lumas[w0, w1], x - w0, top, bottom, side, START_INSIDE, MAX_REACH)
         found, cx, cy, depth = _fade(cols, rows, vals, HALF, MIN_DEPTH)
-        out.append(Corner(float(cx + ox), float(cy + oy), cols + ox, rows + oy, float(depth)) if found else None)
+        out.append(Corner(float(cx + ox + w0), float(cy + oy), cols + ox + w0, rows + oy, float(depth))
+                   if found else None)
     return out[0], out[1]
 
 
