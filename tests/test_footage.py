@@ -58,3 +58,25 @@ def test_annotation_without_placement_loads_as_default(tmp_path):
     p.write_text(json.dumps({"frames": [{"frame": 3, "outer": [[1, 2], [5, 2], [3, 6]]}]}))
     (a,) = load_annotations(p)
     assert a.placement == "default" and a.frame == 3
+
+
+def test_rig_views_centre_each_mouth_and_move_its_outline():
+    from lipcap.errors import DatasetError
+    from lipcap.hil_sim.footage import rig_views
+
+    outer = np.array([[300.0, 400.0], [340.0, 390.0], [380.0, 401.0], [340.0, 412.0]])
+    img = np.zeros((576, 720, 3), np.uint8)
+    img[400, 340] = 255  # a marker at the corner midpoint
+    a = Annotation(5, outer, None, "p", {"A": (outer, None)})
+    views, (moved,) = rig_views({5: img}, [a], size=(320, 240))
+    v = views[5]
+    assert v.shape == (240, 320, 3)
+    # The marker lands in the middle of the view and the outline moved with it.
+    assert tuple(np.argwhere(v[..., 0] == 255)[0]) == (120, 160)
+    assert np.allclose(moved.outer, outer - [180, 280]) and np.allclose(moved.by["A"][0], moved.outer)
+    # A mouth near the border: the view stays inside the image.
+    edge = Annotation(6, outer - [290, 0], None)
+    views, (m,) = rig_views({6: img}, [edge], size=(320, 240))
+    assert views[6].shape == (240, 320, 3) and m.outer[:, 0].min() == 10.0
+    with pytest.raises(DatasetError, match="no still"):
+        rig_views({}, [a])

@@ -1,0 +1,206 @@
+"""Hand-drawn lip outlines of real frames, by one or several annotators, and their consensus.
+
+An annotation file (JSON) lists frames; each record holds the outer lip outline (and the mouth
+opening where the lips are apart) drawn by one or more people:
+
+- ``"outer"`` / ``"inner"`` at the record's top level: drawn by the file's ``"annotator"``
+  (``"first"`` when the file does not say);
+- ``"by": {"NAME": {"outer": ..., "inner": ...}, ...}``: drawn by others, each blind to the rest.
+
+Where several people drew a frame, the truth used for scoring is their **consensus**
+(:func:`mean_outline`): two independent hand outlines average out part of each one's error, and
+how far they lie apart (:func:`annotator_spread`) says how sure the truth is.
+
+Coordinates: ``x`` = column, ``y`` = row, pixel centres at integers, in the frame's pixels.
+Outlines start at the left mouth corner, run along the upper lip to the right corner and back
+along the lower lip (either direction is accepted and normalised).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from lipcap.errors import FileFormatError, InputArrayError
+from lipcap.host import kernels
+from lipcap.host.metrics import contour_error
+
+CONSENSUS = "consensus"
+_CONSENSUS_POINTS = 200  # points of a consensus outline (100 per lip)
+
+
+@dataclass(frozen=True)
+class Annotation:
+    """A hand-drawn outer outline ``(M, 2)`` and optional mouth opening ``(K, 2)`` of one frame.
+
+    ``placement`` names the frames where the mouth sits in the same part of the frame, as on one
+    fitting of a head rig: a calibration's fixed ROI is only meaningful within one placement.
+    ``by`` holds every annotator's own ``(outer, inner)``; ``outer``/``inner`` are the one asked
+    for when loading (by default the consensus of all of them).
+    """
+
+    frame: int
+    outer: np.ndarray
+    inner: np.ndarray | None
+    placement: str = "default"
+    by: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def mask(self, shape: tuple[int, int]) -> np.ndarray:
+        """Lip pixels (inside ``outer``, outside ``inner``) as a bool (H, W) mask.
+
+        Pixel centres at integers; polygon vertices are placed to 1/8 px.
+        """
+        m = np.zeros(shape, np.uint8)
+        cv2.fillPoly(m, [np.round(self.outer * 8).astype(np.int32)], 1, cv2.LINE_8, shift=3)
+        if self.inner is not None:
+            cv2.fillPoly(m, [np.round(self.inner * 8).astype(np.int32)], 0, cv2.LINE_8, shift=3)
+        return m.astype(bool)
+
+    @property
+    def width(self) -> float:
+        """Lip width in pixels (corner to corner along x)."""
+        return float(self.outer[:, 0].max() - self.outer[:, 0].min())
+
+    def shifted(self, dx: float, dy: float) -> Annotation:
+        """The same annotation in a view whose origin is ``(dx, dy)`` in this frame (a crop)."""
+        d = np.array([dx, dy], np.float64)
+        move = (lambda a: None if a is None else a - d)
+        return Annotation(self.frame, self.outer - d, move(self.inner), self.placement,
+                          {k: (o - d, move(i)) for k, (o, i) in self.by.items()})
+
+
+def _halves(outline: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray]:
+    """Upper and lower lip of a closed outline, each ``half + 1`` points evenly spaced by arc
+    length from the left corner (smallest x) to the right corner (largest x)."""
+    p = np.asarray(outline, np.float64)
+    left = int(np.argmin(p[:, 0]))
+    p = np.roll(p, -left, axis=0)
+    right = int(np.argmax(p[:, 0]))
+    if right == 0:
+        raise InputArrayError("an outline needs two corners (its points all share one column)")
+    loop = np.vstack([p, p[:1]])
+    pts = kernels.resample_loop(np.ascontiguousarray(loop[:, 0]), np.ascontiguousarray(loop[:, 1]),
+                                right, half)
+    first = np.vstack([pts[:half], pts[half]])  # left corner → right corner
+    second = np.vstack([pts[half:], pts[:1]])[::-1]  # left corner → right corner, the other way round
+    return (first, second) if first[:, 1].mean() <= second[:, 1].mean() else (second, first)
+
+
+def mean_outline(outlines: list[np.ndarray], n_points: int = _CONSENSUS_POINTS) -> np.ndarray:
+    """The consensus of several closed lip outlines of one mouth.
+
+    Each outline is split at its two corners (its smallest and largest ``x``) into the upper and
+    the lower lip; each lip is resampled to the same number of points evenly spaced by arc length,
+    and the points at the same arc-length fraction are averaged.
+
+    Parameters
+    ----------
+    outlines : list of ndarray, each (M_i, 2)
+        Closed outlines, ``(x, y)`` pixels, any start and direction.
+    n_points : int
+        Points of the result (even).
+
+    Returns
+    -------
+    ndarray, shape (n_points, 2)
+        Left corner first, then the upper lip, the right corner (index ``n_points / 2``) and the
+        lower lip back.
+
+    Raises
+    ------
+    InputArrayError
+        On no outline, a malformed one or an odd ``n_points``.
+    """
+    if not outlines:
+        raise InputArrayError("no outline to average")
+    if n_points < 4 or n_points % 2:
+        raise InputArrayError(f"n_points must be an even number >= 4, got {n_points}")
+    half = n_points // 2
+    ups, lows = [], []
+    for o in outlines:
+        o = np.asarray(o, np.float64)
+        if o.ndim != 2 or o.shape[1] != 2 or o.shape[0] < 3 or not np.isfinite(o).all():
+            raise InputArrayError(f"an outline must be finite with shape (M >= 3, 2), got {o.shape}")
+        up, low = _halves(o, half)
+        ups.append(up)
+        lows.append(low)
+    up, low = np.mean(ups, axis=0), np.mean(lows, axis=0)
+    return np.vstack([up[:-1], low[::-1][:-1]])
+
+
+def annotator_spread(a: Annotation) -> float | None:
+    """Mean contour distance between two annotators' outer outlines (px), None with fewer than
+    two (with more, the mean over all pairs)."""
+    outs = [o for o, _ in a.by.values()]
+    if len(outs) < 2:
+        return None
+    pairs = [(i, j) for i in range(len(outs)) for j in range(i + 1, len(outs))]
+    return float(np.mean([contour_error(outs[i], outs[j]) for i, j in pairs]))
+
+
+def _points(rec: dict, key: str, where: str) -> np.ndarray | None:
+    if not rec.get(key):
+        return None
+    arr = np.asarray(rec[key], dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 3 or not np.isfinite(arr).all():
+        raise ValueError(f"{where}: {key} outline needs >= 3 finite (x, y) points")
+    return arr
+
+
+def load_annotations(path: Path, who: str = CONSENSUS) -> list[Annotation]:
+    """Read an annotation file (see the module docstring).
+
+    Parameters
+    ----------
+    path : Path
+    who : str
+        Whose outlines become each annotation's ``outer``/``inner``: an annotator's name (frames
+        that person did not draw are left out) or ``"consensus"`` (:func:`mean_outline` of all who
+        drew the frame; one annotator's own outline where only one did).
+
+    Raises
+    ------
+    FileFormatError
+        If the file is damaged or an outline has fewer than 3 points.
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+        first = str(data.get("annotator", "first"))
+        out = []
+        for rec in data["frames"]:
+            where = f"frame {rec.get('frame')}"
+            by = {}
+            outer = _points(rec, "outer", where)
+            if outer is not None:
+                by[first] = (outer, _points(rec, "inner", where))
+            for name, o in (rec.get("by") or {}).items():
+                o_outer = _points(o, "outer", f"{where} by {name}")
+                if o_outer is None:
+                    raise ValueError(f"{where} by {name}: no outer outline")
+                by[str(name)] = (o_outer, _points(o, "inner", f"{where} by {name}"))
+            if not by:
+                raise ValueError(f"{where}: no outer outline")
+            if who == CONSENSUS:
+                outer = mean_outline([o for o, _ in by.values()]) if len(by) > 1 else next(iter(by.values()))[0]
+                inners = [i for _, i in by.values() if i is not None]
+                # An opening one annotator saw is there: the others' closed lips do not cancel it.
+                inner = None if not inners else (inners[0] if len(inners) == 1 else mean_outline(inners))
+            elif who in by:
+                outer, inner = by[who]
+            else:
+                continue
+            out.append(Annotation(int(rec["frame"]), outer, inner, str(rec.get("placement", "default")), by))
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError, InputArrayError) as exc:
+        raise FileFormatError(f"{path}: damaged annotation file ({exc})") from None
+    return out
+
+
+def by_placement(annotations: list[Annotation]) -> dict[str, list[Annotation]]:
+    """The annotations grouped by placement, in order of first appearance."""
+    groups: dict[str, list[Annotation]] = {}
+    for a in annotations:
+        groups.setdefault(a.placement, []).append(a)
+    return groups
