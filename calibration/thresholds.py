@@ -22,7 +22,7 @@ binary lip masks:
 4. **Classifier** (``classifier="lab-gmm"``, the default): Gaussian mixtures
    of the lip (``LIP_COMPONENTS``) and the other ROI colours in L*a*b*
    (:func:`lipcap.host.classifier.fit_classifier`), whose posterior replaces
-   the box at run time; its threshold is the one of 0.35-0.65 that best
+   the box at run time; its threshold is the one of 0.15-0.65 that best
    reproduces the masks (mean IoU), then the area threshold is chosen anew
    with it. ``"hsi-box"`` keeps the paper's box alone.
 5. **Lighting**: the skin colour around the mouth and the range of light the
@@ -240,8 +240,11 @@ def _choose_min_area(frames, roi, masker) -> tuple[int, list[float]]:
     return min_area, final
 
 
-# Posterior thresholds tried for the classifier (the Bayes choice 0.5 in the middle).
-CLASSIFIER_THRESHOLDS = (0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65)
+# Posterior thresholds tried for the classifier. Low ones are for lips barely redder than the skin
+# round them: on the FG-NET stills (a man's pale lips) every calibration picks 0.25 and the
+# held-out error falls 5.3 -> 4.5 % of the lip width (worst point 35 -> 22 %); the py-feat clip
+# picks 0.3-0.6 and the synthetic faces 0.45-0.6, as before.
+CLASSIFIER_THRESHOLDS = (0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65)
 # Lip colour components. Three (lit, shaded, the upper lip's highlighted border) fit the py-feat
 # clip better (closed lips held out 1.63 -> 1.52 % of the lip width over four seeds, smile
 # unchanged; synthetic blue p95 0.112 -> 0.092 px) but are tighter round the calibration light:
