@@ -63,35 +63,48 @@ def rig_view(annotations, frame_shape):
     return X0, Y0, min(int(w), frame_shape[1] - X0), min(int(h), frame_shape[0] - Y0)
 
 
-def real_rows(cache=None):
-    from lipcap.hil_sim.footage import by_placement, fetch_clip, load_annotations, read_video
+def real_sets(cache=None):
+    """``(name, frames, annotations)`` of each real set: the py-feat clip (frames by number) and the
+    FG-NET stills (rig-like views round the mouth, :func:`lipcap.hil_sim.footage.rig_views`)."""
+    from lipcap.hil_sim import footage
 
-    frames = read_video(fetch_clip(cache))
-    shape = frames[0].shape[:2]
+    yield "py-feat", footage.read_video(footage.fetch_clip(cache)), footage.load_annotations()
+    views, anns = footage.rig_views(footage.read_stills(footage.fetch_stills(cache)),
+                                    footage.load_annotations(footage.STILL_ANNOTATIONS))
+    yield "FG-NET", views, anns
+
+
+def real_rows(cache=None, sets=None):
+    """Per annotated frame of each real set: the automatic mask's IoU against the hand-drawn one and
+    the held-out contour error (% of the lip width) calibrated from hand and from automatic masks."""
+    from lipcap.hil_sim.footage import by_placement
+
     rows = []
-    for place, anns in by_placement(load_annotations()).items():
-        if len(anns) < 2:
-            continue  # nothing to calibrate on for a lone frame
-        # One rig view per placement: the mouth sits elsewhere in another placement's frames.
-        x0, y0, w, h = rig_view(anns, shape)
-        auto = auto_lip_masks([frames[a.frame][y0 : y0 + h, x0 : x0 + w] for a in anns])
-        auto_full = []
-        for m in auto.masks:
-            full = np.zeros(shape, bool)
-            full[y0 : y0 + h, x0 : x0 + w] = m
-            auto_full.append(full)
-        for i, a in enumerate(anns):
-            iou = mask_iou(auto_full[i], a.mask(shape))
-            errs = {}
-            for kind in ("hand", "auto"):
-                train = [LabelledFrame(str(b.frame), frames[b.frame],
-                                       b.mask(shape) if kind == "hand" else auto_full[j])
-                         for j, b in enumerate(anns) if j != i]
-                calib = calibrate_thresholds(train).calibration
-                res = Extractor(calib)(frames[a.frame])
-                errs[kind] = 100 * contour_error(res.contour, a.outer) / a.width if res.found else None
-            rows.append({"frame": a.frame, "placement": place, "iou": iou, "confidence": auto.confidence[i],
-                         "hand_pct": errs["hand"], "auto_pct": errs["auto"]})
+    for name, frames, all_anns in (sets if sets is not None else real_sets(cache)):
+        shape = next(iter(frames.values())).shape[:2] if isinstance(frames, dict) else frames[0].shape[:2]
+        for place, anns in by_placement(all_anns).items():
+            if len(anns) < 2:
+                continue  # nothing to calibrate on for a lone frame
+            # One rig view per placement: the mouth sits elsewhere in another placement's frames.
+            x0, y0, w, h = rig_view(anns, shape)
+            auto = auto_lip_masks([frames[a.frame][y0 : y0 + h, x0 : x0 + w] for a in anns])
+            auto_full = []
+            for m in auto.masks:
+                full = np.zeros(shape, bool)
+                full[y0 : y0 + h, x0 : x0 + w] = m
+                auto_full.append(full)
+            for i, a in enumerate(anns):
+                iou = mask_iou(auto_full[i], a.mask(shape))
+                errs = {}
+                for kind in ("hand", "auto"):
+                    train = [LabelledFrame(str(b.frame), frames[b.frame],
+                                           b.mask(shape) if kind == "hand" else auto_full[j])
+                             for j, b in enumerate(anns) if j != i]
+                    calib = calibrate_thresholds(train).calibration
+                    res = Extractor(calib)(frames[a.frame])
+                    errs[kind] = 100 * contour_error(res.contour, a.outer) / a.width if res.found else None
+                rows.append({"set": name, "frame": a.frame, "placement": place, "iou": iou,
+                             "confidence": auto.confidence[i], "hand_pct": errs["hand"], "auto_pct": errs["auto"]})
     return rows
 
 
@@ -110,14 +123,19 @@ def main_bench_automasks(args: argparse.Namespace) -> int:
     except DatasetError as exc:
         print(f"real footage skipped: {exc}", file=sys.stderr)
         return 0
-    print("real (py-feat clip, each annotated frame held out; error in % of the lip width):")
-    print(f"{'frame':>5} {'placement':>9} {'IoU':>6} {'conf':>5} {'hand masks':>11} {'auto masks':>11}")
+    print("real (py-feat clip and FG-NET stills, each annotated frame held out within its placement; "
+          "error in % of the lip width against the annotators' consensus):")
+    print(f"{'set':>7} {'frame':>5} {'placement':>9} {'IoU':>6} {'conf':>5} {'hand masks':>11} {'auto masks':>11}")
     fmt = lambda v: f"{v:10.2f}%" if v is not None else "  not found"  # noqa: E731
     for r in rows:
-        print(f"{r['frame']:>5} {r['placement']:>9} {r['iou']:6.3f} {r['confidence']:5.2f} {fmt(r['hand_pct'])} {fmt(r['auto_pct'])}")
-    hand = [r["hand_pct"] for r in rows if r["hand_pct"] is not None]
-    auto = [r["auto_pct"] for r in rows if r["auto_pct"] is not None]
-    if hand and auto:
-        print(f"mean: hand {np.mean(hand):.2f} %, auto {np.mean(auto):.2f} % of the lip width "
-              f"(ratio {np.mean(auto) / np.mean(hand):.2f}; found {len(hand)}/{len(rows)} vs {len(auto)}/{len(rows)})")
+        print(f"{r['set']:>7} {r['frame']:>5} {r['placement']:>9} {r['iou']:6.3f} {r['confidence']:5.2f} "
+              f"{fmt(r['hand_pct'])} {fmt(r['auto_pct'])}")
+    for name in dict.fromkeys(r["set"] for r in rows):
+        mine = [r for r in rows if r["set"] == name]
+        hand = [r["hand_pct"] for r in mine if r["hand_pct"] is not None]
+        auto = [r["auto_pct"] for r in mine if r["auto_pct"] is not None]
+        if hand and auto:
+            print(f"{name} mean: hand {np.mean(hand):.2f} %, auto {np.mean(auto):.2f} % of the lip width "
+                  f"(ratio {np.mean(auto) / np.mean(hand):.2f}; found {len(hand)}/{len(mine)} vs "
+                  f"{len(auto)}/{len(mine)}); auto mask IoU mean {np.mean([r['iou'] for r in mine]):.3f}")
     return 0

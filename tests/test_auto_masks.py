@@ -117,18 +117,30 @@ def test_cli_option_combinations(tmp_path):
 
 
 def test_real_footage_masks_when_cached():
-    from lipcap.calibration.bench_automasks import real_rows
+    from lipcap.calibration.bench_automasks import real_rows, real_sets
+    from lipcap.hil_sim.footage import STILLS
     from lipcap.registry_fetch import cache_dir
 
-    if not (cache_dir() / "WolfgangLanger_Pexels.mp4").is_file():
-        pytest.skip("real clip not cached (fetch it with 'lipcap footage fetch'); tests never download")
-    rows = real_rows()
-    assert {r["placement"] for r in rows} == {"closed", "smile"}
+    if not (cache_dir() / "WolfgangLanger_Pexels.mp4").is_file() or STILLS.cached() is None:
+        pytest.skip("real footage not cached (fetch it with 'lipcap footage fetch'); tests never download")
+    sets = list(real_sets())
+    assert [s[0] for s in sets] == ["py-feat", "FG-NET"]
+    clip = real_rows(sets=sets[:1])
+    assert {r["placement"] for r in clip} == {"closed", "smile"}
     # Lips together: whole lips, IoU as on synthetic faces. Open smile: thin bands round the teeth,
-    # where the same boundary error costs far more IoU (0.59-0.74 measured); the contours still agree.
-    assert min(r["iou"] for r in rows if r["placement"] == "closed") >= 0.85
-    assert min(r["iou"] for r in rows if r["placement"] == "smile") >= 0.5
+    # where the same boundary error costs far more IoU (0.66-0.77 measured); the contours still agree.
+    assert min(r["iou"] for r in clip if r["placement"] == "closed") >= 0.85
+    assert min(r["iou"] for r in clip if r["placement"] == "smile") >= 0.5
     for place in ("closed", "smile"):
-        auto = np.mean([r["auto_pct"] for r in rows if r["placement"] == place])
-        hand = np.mean([r["hand_pct"] for r in rows if r["placement"] == place])
+        auto = np.mean([r["auto_pct"] for r in clip if r["placement"] == place])
+        hand = np.mean([r["hand_pct"] for r in clip if r["placement"] == place])
         assert auto <= 1.5 * hand, place
+    # The FG-NET stills' pale lips under blocky JPEG chroma: the automatic masks miss them, and say
+    # so by their confidence, so 'calibrate thresholds --auto' leaves those frames out.
+    from lipcap.calibration.auto_masks import auto_lip_masks
+    from lipcap.calibration.bench_automasks import rig_view
+
+    _, views, anns = sets[1]
+    x0, y0, w, h = rig_view(anns, (240, 320))
+    auto = auto_lip_masks([views[a.frame][y0 : y0 + h, x0 : x0 + w] for a in anns])
+    assert len(auto.confidence) == 11 and sum(c < 0.5 for c in auto.confidence) >= 10
