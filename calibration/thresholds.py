@@ -245,11 +245,12 @@ def _choose_min_area(frames, roi, masker) -> tuple[int, list[float]]:
 # held-out error falls 5.3 -> 4.5 % of the lip width (worst point 35 -> 22 %); the py-feat clip
 # picks 0.3-0.6 and the synthetic faces 0.45-0.6, as before.
 CLASSIFIER_THRESHOLDS = (0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65)
-# Lip colour components. Three (lit, shaded, the upper lip's highlighted border) fit the py-feat
-# clip better (closed lips held out 1.63 -> 1.52 % of the lip width over four seeds, smile
-# unchanged; synthetic blue p95 0.112 -> 0.092 px) but are tighter round the calibration light:
-# under the moving white band the lips are lost (bench lighting, local band: p95 0.10 -> 10.3 px;
-# two components 5.5 px). One, until a correction makes the band's lips look calibrated.
+# Lip colour components. Three (lit, shaded, the upper lip's highlighted border) fit real lips
+# better (held out against the annotators' consensus: py-feat closed 1.54 -> 1.43 %, smile 1.32 ->
+# 1.27 %, FG-NET stills 4.50 -> 3.95 % of the lip width; synthetic blue p95 0.112 -> 0.092 px), but
+# under the moving white band with the local correction, skin at the band's edges, once corrected,
+# is taken as lip (bench lighting, local band: p95 0.10 -> 10.3 px; two components 5.5 px). One,
+# until the correction's edges are clean enough for a tighter lip model.
 LIP_COMPONENTS = 1
 
 
