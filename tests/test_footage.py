@@ -80,3 +80,15 @@ def test_rig_views_centre_each_mouth_and_move_its_outline():
     assert views[6].shape == (240, 320, 3) and m.outer[:, 0].min() == 10.0
     with pytest.raises(DatasetError, match="no still"):
         rig_views({}, [a])
+
+
+@pytest.mark.parametrize("which, names", [("pyfeat", "C, original"), ("franck", "A, B")])
+def test_evaluate_names_the_annotators_when_one_drew_nothing(tmp_path, which, names):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "lipcap.cli", "footage", "evaluate", "--set", which,
+                        "--annotator", "nobody", "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "none")],
+                       capture_output=True, text=True, timeout=120, check=False)
+    assert r.returncode != 0 and f"drawn by {names}" in r.stderr
+    assert not (tmp_path / "out").exists() and not (tmp_path / "none").exists()  # nothing written or fetched
