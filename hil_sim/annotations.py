@@ -72,15 +72,32 @@ class Annotation:
                           {k: (o - d, move(i)) for k, (o, i) in self.by.items()})
 
 
+def _corner(p: np.ndarray, extreme: float) -> tuple[np.ndarray, int]:
+    """``p`` with its corner at x = ``extreme`` as one vertex, and that vertex's index. Where the
+    outline ends in a vertical run of points (several share that x), the corner is the run's
+    midpoint, inserted in it: the first of them would depend on where and which way it was drawn."""
+    tied = np.abs(p[:, 0] - extreme) <= 1e-9
+    if tied.sum() == 1:
+        return p, int(np.flatnonzero(tied)[0])
+    start = int(np.flatnonzero(~tied)[0])  # roll so that the run does not wrap round index 0
+    p, tied = np.roll(p, -start, axis=0), np.roll(tied, -start)
+    idx = np.flatnonzero(tied)
+    if idx[-1] - idx[0] + 1 != idx.size:  # two separate runs at the same x: take the first point
+        return p, int(idx[0])
+    a, b = int(idx[0]), int(idx[-1])
+    mid = 0.5 * (p[a] + p[b])
+    return np.vstack([p[: a + 1], mid, p[b:]]), a + 1
+
+
 def _halves(outline: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray]:
     """Upper and lower lip of a closed outline, each ``half + 1`` points evenly spaced by arc
     length from the left corner (smallest x) to the right corner (largest x)."""
     p = np.asarray(outline, np.float64)
-    left = int(np.argmin(p[:, 0]))
-    p = np.roll(p, -left, axis=0)
-    right = int(np.argmax(p[:, 0]))
-    if right == 0:
+    if p[:, 0].max() - p[:, 0].min() <= 1e-9:
         raise InputArrayError("an outline needs two corners (its points all share one column)")
+    p, left = _corner(p, p[:, 0].min())
+    p = np.roll(p, -left, axis=0)
+    p, right = _corner(p, p[:, 0].max())  # vertex 0 (the left corner) is not tied: it stays first
     loop = np.vstack([p, p[:1]])
     pts = kernels.resample_loop(np.ascontiguousarray(loop[:, 0]), np.ascontiguousarray(loop[:, 1]),
                                 right, half)
@@ -168,15 +185,25 @@ def load_annotations(path: Path, who: str = CONSENSUS) -> list[Annotation]:
     """
     try:
         data = json.loads(Path(path).read_text())
+        if not isinstance(data, dict) or not isinstance(data.get("frames"), list):
+            raise ValueError("expected an object with a list of frames")
         first = str(data.get("annotator", "first"))
-        out = []
+        out, seen = [], set()
         for rec in data["frames"]:
+            if not isinstance(rec, dict) or not isinstance(rec.get("by", {}), dict):
+                raise ValueError(f"frame record {rec!r:.60} is not an object with an object 'by'")
             where = f"frame {rec.get('frame')}"
+            if rec.get("frame") in seen:  # leave-one-out keys frames by number: a twin would leak
+                raise ValueError(f"{where} appears twice")
+            seen.add(rec.get("frame"))
             by = {}
             outer = _points(rec, "outer", where)
             if outer is not None:
                 by[first] = (outer, _points(rec, "inner", where))
             for name, o in (rec.get("by") or {}).items():
+                if not isinstance(o, dict) or name in (CONSENSUS, first):
+                    raise ValueError(f"{where} by {name}: not an outline object, or a name that is "
+                                     f"reserved ({CONSENSUS!r}) or the file's own annotator's")
                 o_outer = _points(o, "outer", f"{where} by {name}")
                 if o_outer is None:
                     raise ValueError(f"{where} by {name}: no outer outline")

@@ -97,3 +97,32 @@ def test_shifted_moves_every_outline():
     s = a.shifted(10, 20)
     assert np.allclose(s.outer, a.outer - [10, 20])
     assert np.allclose(s.by["B"][1], a.by["B"][1] - [10, 20]) and s.by["A"][1] is None
+
+
+def test_blunt_corners_give_the_same_consensus_whatever_the_start_and_direction():
+    # Outlines ending in a vertical run of points (two share the smallest and the largest x).
+    o = np.array([[60.0, 48.0], [80.0, 40.0], [100.0, 38.0], [120.0, 40.0], [140.0, 47.0], [140.0, 53.0],
+                  [120.0, 62.0], [100.0, 65.0], [80.0, 62.0], [60.0, 52.0]])
+    ref = mean_outline([o])
+    assert np.allclose(ref[0], [60.0, 50.0]) and np.allclose(ref[100], [140.0, 50.0])
+    for start in range(len(o)):
+        for d in (o, o[::-1]):
+            m = mean_outline([np.roll(d, start, axis=0)])
+            assert np.abs(m - ref).max() < 1e-9
+
+
+@pytest.mark.parametrize("data, match", [
+    ([], "list of frames"),
+    ({"frames": [[1, 2]]}, "not an object"),
+    ({"frames": [{"frame": 1, "outer": _lips().tolist(), "by": []}]}, "not an object"),
+    ({"frames": [{"frame": 1, "outer": _lips().tolist(), "by": {"B": []}}]}, "by B"),
+    ({"frames": [{"frame": 1, "outer": _lips().tolist(), "by": {"consensus": {"outer": _lips().tolist()}}}]},
+     "reserved"),
+    ({"frames": [{"frame": 1, "outer": _lips().tolist()}, {"frame": 1, "outer": _lips().tolist()}]},
+     "appears twice"),
+])
+def test_malformed_files_are_named_not_tracebacks(tmp_path, data, match):
+    p = tmp_path / "a.json"
+    p.write_text(json.dumps(data))
+    with pytest.raises(FileFormatError, match=match):
+        load_annotations(p)

@@ -143,4 +143,4 @@ def test_real_footage_masks_when_cached():
     _, views, anns = sets[1]
     x0, y0, w, h = rig_view(anns, (240, 320))
     auto = auto_lip_masks([views[a.frame][y0 : y0 + h, x0 : x0 + w] for a in anns])
-    assert len(auto.confidence) == 11 and sum(c < 0.5 for c in auto.confidence) >= 10
+    assert len(auto.confidence) == 11 and max(auto.confidence) < 0.5  # MIN_CONFIDENCE: all refused

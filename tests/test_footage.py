@@ -43,8 +43,10 @@ def test_placements_group_the_shipped_frames():
 
     groups = by_placement(load_annotations())
     assert list(groups) == ["closed", "smile"]
-    assert [a.frame for a in groups["closed"]] == [0, 12, 24, 48]
-    assert len(groups["smile"]) >= 3
+    assert [a.frame for a in groups["closed"]] == [0, 6, 12, 18, 24, 36, 48]
+    assert [a.frame for a in groups["smile"]] == [240, 252, 264, 276, 288, 312]
+    # Every frame drawn twice, blind (see the file's "about").
+    assert all(len(a.by) == 2 for g in groups.values() for a in g)
     # Open smiles carry the mouth opening (teeth), so their masks are bands, not filled ovals.
     for a in groups["smile"]:
         assert a.inner is not None
@@ -82,7 +84,7 @@ def test_rig_views_centre_each_mouth_and_move_its_outline():
         rig_views({}, [a])
 
 
-@pytest.mark.parametrize("which, names", [("pyfeat", "C, original"), ("franck", "A, B")])
+@pytest.mark.parametrize("which, names", [("pyfeat", "C, D, E, original"), ("franck", "A, B")])
 def test_evaluate_names_the_annotators_when_one_drew_nothing(tmp_path, which, names):
     import subprocess
     import sys
