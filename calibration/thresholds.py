@@ -241,9 +241,11 @@ def _choose_min_area(frames, roi, masker) -> tuple[int, list[float]]:
 
 
 # Posterior thresholds tried for the classifier. Low ones are for lips barely redder than the skin
-# round them: on the FG-NET stills (a man's pale lips) every calibration picks 0.25 and the
-# held-out error falls 5.3 -> 4.5 % of the lip width (worst point 35 -> 22 %); the py-feat clip
-# picks 0.3-0.6 and the synthetic faces 0.45-0.6, as before.
+# round them: every calibration on the FG-NET stills (a man's pale lips) picks 0.25, which
+# reproduces their masks best; their held-out error moved 5.3 -> 4.5 % or 5.6 -> 5.5 % of the lip
+# width depending on a 0.02-px change to one training outline (that set's figures are that
+# fragile). The py-feat clip picks 0.3-0.6 (held out within 0.02 points of before), the synthetic
+# faces 0.45-0.6 (unchanged).
 CLASSIFIER_THRESHOLDS = (0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65)
 # Lip colour components. Three (lit, shaded, the upper lip's highlighted border) fit real lips
 # better (held out against the annotators' consensus: py-feat closed 1.54 -> 1.43 %, smile 1.32 ->
