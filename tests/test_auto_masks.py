@@ -128,7 +128,7 @@ def test_real_footage_masks_when_cached():
     clip = real_rows(sets=sets[:1])
     assert {r["placement"] for r in clip} == {"closed", "smile"}
     # Lips together: whole lips, IoU as on synthetic faces. Open smile: thin bands round the teeth,
-    # where the same boundary error costs far more IoU (0.66-0.77 measured); the contours still agree.
+    # where the same boundary error costs far more IoU (0.63-0.77 measured); the contours still agree.
     assert min(r["iou"] for r in clip if r["placement"] == "closed") >= 0.85
     assert min(r["iou"] for r in clip if r["placement"] == "smile") >= 0.5
     for place in ("closed", "smile"):
