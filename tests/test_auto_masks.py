@@ -125,7 +125,9 @@ def test_real_footage_masks_when_cached():
         pytest.skip("real footage not cached (fetch it with 'lipcap footage fetch'); tests never download")
     sets = list(real_sets())
     assert [s[0] for s in sets] == ["py-feat", "FG-NET"]
-    clip = real_rows(sets=sets[:1])
+    # The first seven annotated frames (the whole set doubles this test's ~20 s).
+    name, frames, anns = sets[0]
+    clip = real_rows(sets=[(name, frames, [a for a in anns if a.frame in (0, 12, 24, 48, 240, 264, 312)])])
     assert {r["placement"] for r in clip} == {"closed", "smile"}
     # Lips together: whole lips, IoU as on synthetic faces. Open smile: thin bands round the teeth,
     # where the same boundary error costs far more IoU (0.63-0.77 measured); the contours still agree.
