@@ -77,11 +77,11 @@ def real_sets(cache=None):
 def real_rows(cache=None, sets=None):
     """Per annotated frame of each real set: the automatic mask's IoU against the hand-drawn one and
     the held-out contour error (% of the lip width) calibrated from hand and from automatic masks."""
-    from lipcap.hil_sim.footage import by_placement
+    from lipcap.hil_sim.footage import by_placement, frame_shape
 
     rows = []
     for name, frames, all_anns in (sets if sets is not None else real_sets(cache)):
-        shape = next(iter(frames.values())).shape[:2] if isinstance(frames, dict) else frames[0].shape[:2]
+        shape = frame_shape(frames)
         for place, anns in by_placement(all_anns).items():
             if len(anns) < 2:
                 continue  # nothing to calibrate on for a lone frame
