@@ -27,12 +27,16 @@ binary lip masks:
    with it. ``"hsi-box"`` keeps the paper's box alone.
 5. **Lighting**: the skin colour around the mouth and the range of light the
    run-time adaptation can follow (:mod:`lipcap.calibration.lighting`).
+6. **Edge profiles** (with the classifier): what the image looks like across
+   each frame's outline (:mod:`lipcap.host.edge_profiles`), kept when they
+   bring the frames' own contours closer to their outlines, each frame's
+   contour refined with profiles learnt from the other frames.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Sequence
+from typing import Optional, Sequence
 
 import cv2
 import numpy as np
@@ -42,6 +46,8 @@ from lipcap.host.calib import LipCalibration, Roi
 from lipcap.host.classifier import KINDS, ProbabilityLUT, fit_classifier
 from lipcap.host.hsi import bgr_to_hsi
 from lipcap.host.contour import outer_contour
+from lipcap.host.edge_profiles import fit_profiles, refine_contour
+from lipcap.host.extract import extract_contour
 from lipcap.host.metrics import contour_error, mask_iou
 from lipcap.host.regions import keep_lip_regions
 from lipcap.host.threshold import HSIThresholds, lip_mask
@@ -58,11 +64,15 @@ AUGMENT_GAINS = (0.85, 1.0, 1.15)
 
 @dataclass(frozen=True)
 class LabelledFrame:
-    """A sample frame and its lip mask. ``image`` (H, W, 3) uint8 BGR, ``mask`` (H, W) bool."""
+    """A sample frame and its lip mask. ``image`` (H, W, 3) uint8 BGR, ``mask`` (H, W) bool;
+    ``outline`` (N, 2) float, optional: the outer lip outline the mask was drawn from, frame pixels,
+    in :func:`~lipcap.host.contour.outer_contour`'s order (a hand-drawn outline is finer than its
+    rasterised mask; without one the mask's own outline stands in)."""
 
     name: str
     image: np.ndarray
     mask: np.ndarray
+    outline: Optional[np.ndarray] = None
 
 
 @dataclass(frozen=True)
@@ -70,6 +80,9 @@ class CalibrationResult:
     calibration: LipCalibration
     per_frame_iou: tuple[float, ...]
     pooled_pixel_iou: float
+    #: The frames' contours against their outlines without and with edge profiles learnt from the
+    #: other frames (mean px); None when not tried (the HSI box, fewer than 3 frames with lips).
+    profiles_error_px: Optional[tuple[float, float]] = None
 
 
 def choose_roi(masks: Sequence[np.ndarray], margin: int) -> Roi:
@@ -283,6 +296,44 @@ def _fit_classifier(crops, masks, min_area, max_area):
     return replace(clf, corners="valley")
 
 
+# Edge profiles are kept when they bring the frames' contours this much closer to their outlines
+# (fraction, px), each frame's contour refined with profiles from the others. Real lips gain 0.1-0.3 px
+# (py-feat clip: 9-25 %); the sharp synthetic faces, whose column scan is already within ~0.1 px
+# of their edges, change by under 0.01 px either way, which a mask's outline (~0.15 px from the true
+# edge) cannot tell apart: without this margin they flipped between on and off.
+PROFILE_MIN_GAIN = (0.05, 0.05)
+
+
+def _outline_in(f: LabelledFrame, roi: Roi, crop: np.ndarray, mask: np.ndarray) -> Optional[np.ndarray]:
+    """A frame's outline in ROI coordinates: its own, else its mask's (None: the mask spans < 2 columns)."""
+    if f.outline is not None:
+        return np.asarray(f.outline, np.float64) - (roi.x, roi.y)
+    return outer_contour(crop, mask, plane=mask.astype(np.float32) * 255)
+
+
+def _choose_profiles(calib: LipCalibration, crops, outlines):
+    """Edge profiles from every frame when, each frame's contour refined with profiles learnt from
+    the others, they bring the contours closer to the outlines; (profiles or None, (mean error
+    without, with) px or None when fewer than 3 frames have lips and an outline)."""
+    pairs = []
+    for crop, o in zip(crops, outlines):
+        res = extract_contour(crop, calib, roi_applied=True, profiles=None)
+        if o is not None and res.found:
+            pairs.append((crop, o, res.contour - (calib.roi.x, calib.roi.y)))
+    if len(pairs) < 3:
+        return None, None
+    plain, refined = [], []
+    for i, (crop, o, c) in enumerate(pairs):
+        others = [p for j, p in enumerate(pairs) if j != i]
+        prof = fit_profiles([p[0] for p in others], [p[1] for p in others])
+        plain.append(contour_error(c, o))
+        refined.append(contour_error(refine_contour(crop, c, prof), o))
+    errors = (float(np.mean(plain)), float(np.mean(refined)))
+    if not errors[1] <= min(errors[0] * (1 - PROFILE_MIN_GAIN[0]), errors[0] - PROFILE_MIN_GAIN[1]):
+        return None, errors
+    return fit_profiles([p[0] for p in pairs], [p[1] for p in pairs]), errors
+
+
 def _box_min_area(frames, roi, thr) -> int:
     """The area threshold the HSI box would get: a first guess for the classifier's own choice."""
     return _choose_min_area(frames, roi, lambda img: lip_mask(img, thr))[0]
@@ -324,6 +375,11 @@ def calibrate_thresholds(
                                f"its image is {w}x{h}")
         if not f.mask.any():
             raise DatasetError(f"{f.name}: mask has no lip pixels (white = lip)")
+        if f.outline is not None:
+            o = np.asarray(f.outline)
+            if o.ndim != 2 or o.shape[1] != 2 or o.shape[0] < 4 or o.shape[0] % 2 or not np.isfinite(o).all():
+                raise DatasetError(f"{f.name}: its outline must be finite (x, y) points, an even number >= 4, "
+                                   f"got shape {o.shape}")
     roi = choose_roi([f.mask for f in frames], margin)
     lip_h, other_h = _histograms(frames, roi)
     c_lip, c_other = _summed_area(lip_h), _summed_area(other_h)
@@ -351,4 +407,9 @@ def calibrate_thresholds(
         n_frames=len(frames),
         source=source,
     )
-    return CalibrationResult(calib, tuple(per_frame), float(best_iou))
+    profile_errors = None
+    if clf is not None:
+        outlines = [_outline_in(f, roi, c, m) for f, c, m in zip(frames, crops, masks)]
+        profiles, profile_errors = _choose_profiles(calib, crops, outlines)
+        calib = replace(calib, profiles=profiles)
+    return CalibrationResult(calib, tuple(per_frame), float(best_iou), profile_errors)

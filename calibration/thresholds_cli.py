@@ -38,6 +38,16 @@ def _auto_frames(args: argparse.Namespace):
     return frames, dict(zip(names, found.confidence))
 
 
+def profiles_line(result) -> str:
+    """What calibration decided about edge profiles (lipcap.host.edge_profiles), in one line."""
+    errors = result.profiles_error_px
+    if errors is None:
+        return "edge profiles: not tried (the HSI box, or fewer than 3 frames with lips found)"
+    verdict = "kept" if result.calibration.profiles is not None else "left out (too little gain)"
+    return (f"edge profiles: {verdict}: the frames' contours {errors[0]:.3f} px from their outlines, "
+            f"{errors[1]:.3f} px refined by profiles learnt from the other frames")
+
+
 def main_thresholds(args: argparse.Namespace) -> int:
     if not args.auto and args.masks_out:
         raise ConfigError("--masks-out goes with --auto (the masks of --masks are already files)")
@@ -65,6 +75,7 @@ def main_thresholds(args: argparse.Namespace) -> int:
         print(f"lighting: adapted thresholds follow light ×{1 / lt.gain_max:.2f}..×{1 / lt.gain_min:.2f} "
               f"(the box alone ×{lt.raw_range[0]:.2f}..×{lt.raw_range[1]:.2f}); skin B/G/R "
               + "/".join(f"{v:.0f}" for v in lt.skin_bgr))
+    print(profiles_line(result))
     calib.save(args.out)
     print(f"wrote {args.out}", file=sys.stderr)
     if args.report:

@@ -26,7 +26,7 @@ from lipcap.calibration.thresholds import LabelledFrame
 from lipcap.errors import DatasetError
 from lipcap.registry_fetch import NpmMember, NpmPackage, WheelMember
 
-from .annotations import CONSENSUS, Annotation, by_placement
+from .annotations import CONSENSUS, Annotation, by_placement, mean_outline
 from .annotations import load_annotations as _load_annotations
 
 WHEEL = "py-feat==2.1.5"
@@ -127,9 +127,10 @@ def frame_shape(frames) -> tuple[int, int]:
 
 
 def labelled_frames(frames, anns: list[Annotation]) -> dict:
-    """Each annotated frame with its hand-drawn mask, by frame number (for calibration)."""
+    """Each annotated frame with its hand-drawn mask and outline, by frame number (for calibration)."""
     shape = frame_shape(frames)
-    return {a.frame: LabelledFrame(str(a.frame), frames[a.frame], a.mask(shape)) for a in anns}
+    return {a.frame: LabelledFrame(str(a.frame), frames[a.frame], a.mask(shape), mean_outline([a.outer], 200))
+            for a in anns}
 
 
 def read_stills(paths: dict[int, Path]) -> dict[int, np.ndarray]:

@@ -157,14 +157,12 @@ def _bench_real(repeat: int, cache) -> dict:
     from pathlib import Path
 
     from lipcap.calibration.shape import fit_shape_model
-    from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
-    from lipcap.hil_sim.footage import by_placement, fetch_clip, load_annotations, read_video
+    from lipcap.calibration.thresholds import calibrate_thresholds
+    from lipcap.hil_sim.footage import by_placement, fetch_clip, labelled_frames, load_annotations, read_video
 
     frames = read_video(fetch_clip(Path(cache) if cache else None))
     anns = by_placement(load_annotations())["closed"]
-    shape = frames[0].shape[:2]
-    calib = calibrate_thresholds([LabelledFrame(str(a.frame), frames[a.frame], a.mask(shape)) for a in anns],
-                                 margin=_REAL_MARGIN).calibration
+    calib = calibrate_thresholds(list(labelled_frames(frames, anns).values()), margin=_REAL_MARGIN).calibration
     plain = Extractor(calib)
     contours = [r.contour for r in (plain(f) for f in frames) if r.found]
     model = fit_shape_model(np.stack(contours), calib, n_components=3)

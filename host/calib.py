@@ -10,6 +10,7 @@ A JSON object::
                   "gain_min": 0.5, "gain_max": 2.0, "raw_range": [0.8, 1.3]},
      "classifier": {"kind": "lab-gmm", "lip": {…}, "other": {…}, "prior": …,
                     "threshold": 0.5, "smooth_sigma": 1.0},   # or null: the HSI box
+     "profiles": {"points": 50, "half": 6, "search": 5, "mean": […], "inv_var": […], …},  # or null
      "roi": {"x": …, "y": …, "w": …, "h": …},   # input-frame pixels
      "frame_size": [W, H],
      "mean_iou": 0.91, "n_frames": 15, "source": "…", "lipcap_version": "0.1.0"}
@@ -31,6 +32,7 @@ from lipcap.typedconfig import from_dict, to_dict
 from lipcap.versioned_json import atomic_write, read_versioned
 
 from .classifier import ColourClassifier
+from .edge_profiles import EdgeProfiles
 from .lighting import LightingReference
 from .threshold import HSIThresholds
 
@@ -76,6 +78,10 @@ class LipCalibration:
         The learnt lip colour classifier (:mod:`lipcap.host.classifier`) used in
         place of the HSI box; None: the paper's HSI box (``--classifier hsi-box``,
         and every file written before the classifier existed).
+    profiles : EdgeProfiles or None
+        What the image looks like across the speaker's outline (:mod:`lipcap.host.edge_profiles`):
+        each contour is moved to where it looks so. None: contours as the column scan gives them
+        (the HSI box, calibrations where the profiles did not help, files from before).
     """
 
     thresholds: HSIThresholds
@@ -85,6 +91,7 @@ class LipCalibration:
     max_area: Optional[int] = None
     lighting: Optional[LightingReference] = None
     classifier: Optional[ColourClassifier] = None
+    profiles: Optional[EdgeProfiles] = None
     mean_iou: Optional[float] = None
     n_frames: int = 0
     source: str = ""

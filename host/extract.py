@@ -16,6 +16,7 @@ from . import kernels
 from .calib import LipCalibration, Roi
 from .classifier import ProbabilityLUT
 from .contour import PLANE_REACH, lip_edges, outline
+from .edge_profiles import refine_contour
 from .lighting import LightingCorrection
 from .regions import keep_lip_regions
 from .shape_fit import constrain_edges
@@ -126,6 +127,7 @@ def extract_contour(
     adjust=None,
     shape_model=None,
     corners="calibrated",
+    profiles="calibrated",
 ) -> Extraction:
     """Outer lip contour of one frame.
 
@@ -165,6 +167,10 @@ def extract_contour(
         coordinates) before the shape fit: the mouth corners found in the image rather than
         where the mask ends (:func:`lipcap.host.corners.corner_step`); "calibrated" (default):
         that step when the calibration's classifier says ``corners="valley"``; None: none.
+    profiles : EdgeProfiles, "calibrated" or None
+        Move the contour to where the image across it looks like the speaker's outline
+        (:func:`lipcap.host.edge_profiles.refine_contour`), after the shape fit; "calibrated"
+        (default): the calibration's profiles, if it has any; None: not.
 
     Returns
     -------
@@ -173,6 +179,8 @@ def extract_contour(
     roi = calib.roi if roi is None else _same_size(roi, calib.roi)
     if isinstance(corners, str):
         corners = calibrated_corners(calib)
+    if isinstance(profiles, str):
+        profiles = calib.profiles
     t0 = time.perf_counter()
     crop = _checked_crop(image, roi) if roi_applied else crop_roi(image, roi)
     if adjust is not None:
@@ -211,9 +219,14 @@ def extract_contour(
         fit = constrain_edges(edges, shape_model)
         edges, replaced = fit.edges, fit.replaced
     contour = outline(edges, n_points)
+    t4 = time.perf_counter()
+    if profiles is not None:
+        off = np.array([roi.x, roi.y], np.float64)
+        contour = refine_contour(crop, contour - off, profiles) + off
     if timings is not None:
         timings["contour"] = t3 - t2
-        timings["shape_fit"] = time.perf_counter() - t3
+        timings["shape_fit"] = t4 - t3
+        timings["profiles"] = time.perf_counter() - t4
     x0, y0, x1, y1 = regions.bbox
     edge = x0 == 0 or y0 == 0 or x1 == roi.w - 1 or y1 == roi.h - 1
     return Extraction(True, contour, regions.mask, roi, at_roi_edge=bool(edge), shape_replaced=replaced)
@@ -249,7 +262,7 @@ class Extractor:
 
     def __init__(self, calib: LipCalibration, n_points: int = 200, subpixel: bool = True,
                  adapt_lighting: bool = True, lighting_tau_s: float = 0.1, local_lighting: bool = False,
-                 shape_model=None, corners="calibrated") -> None:
+                 shape_model=None, corners="calibrated", profiles="calibrated") -> None:
         if n_points < 4 or n_points % 2:
             raise InputArrayError(f"n_points must be an even number >= 4, got {n_points}")
         if shape_model is not None and shape_model.n_points != n_points:
@@ -259,6 +272,7 @@ class Extractor:
         self.calib = calib
         self.shape_model = shape_model
         self.corners = calibrated_corners(calib) if isinstance(corners, str) else corners
+        self.profiles = calib.profiles if isinstance(profiles, str) else profiles
         self.n_points = n_points
         self.subpixel = subpixel
         self._lut = (ProbabilityLUT(calib.classifier) if calib.classifier is not None
@@ -284,7 +298,7 @@ class Extractor:
                                   "recalibrate for this camera size")
         res = extract_contour(image, self.calib, self.n_points, self.subpixel, roi_applied,
                               masker=self._lut, timings=timings, roi=roi, shape_model=self.shape_model,
-                              corners=self.corners,
+                              corners=self.corners, profiles=self.profiles,
                               adjust=None if lighting is None else (lambda crop: lighting(crop, t, self._lips)))
         if lighting is None:
             return res

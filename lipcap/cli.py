@@ -444,7 +444,9 @@ def _add_footage(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--compare-with", choices=["lab-gmm", "hsi-box"],
                    help="also score the held-out frames with this classifier and draw both contours "
                    "(held_out_compare.png)")
-    e.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP)
+    e.add_argument("--follow-roi", action="store_true",
+                   help=FOLLOW_HELP + "; a held-out frame whose lips touch the ROI's border is extracted "
+                   "again with the ROI moved, as the next frames of a run would be")
     e.add_argument("--clip-placement", default="closed",
                    help="whose frames calibrate the whole-clip run (default: closed, the first 2 s)")
     e.add_argument("--cache", help="cache folder (default $LIPCAP_CACHE or ~/.cache/lipcap)")

@@ -1,5 +1,6 @@
 """Automatic lip masks: synthetic truth, teeth and cavity left out, refusals, the CLI."""
 import json
+import re
 import subprocess
 import sys
 
@@ -84,6 +85,8 @@ def test_cli_auto_calibration_writes_masks_and_report(tmp_path, frames):
                 "--report", tmp_path / "report.png")
     assert r.returncode == 0, r.stderr
     assert "confidence" in r.stdout
+    # The edge-profile decision is reported with the errors it was made on.
+    assert re.search(r"edge profiles: (kept|left out \(too little gain\)): the frames' contours [0-9.]+ px", r.stdout)
     calib = json.loads(out.read_text())
     assert calib["mean_iou"] > 0.85
     written = sorted((tmp_path / "masks").glob("*.png"))

@@ -135,8 +135,9 @@ def test_extraction_hook_gets_roi_edges_and_its_result_is_used():
         return replace(edges, right=edges.right + (3.0, 0.0))
 
     img = frames[1].image
-    plain = Extractor(calib, corners=None)(img)
-    hooked = Extractor(calib, corners=shift_right_corner)(img)
+    # Edge profiles (if the calibration kept any) would move the corners after the hook.
+    plain = Extractor(calib, corners=None, profiles=None)(img)
+    hooked = Extractor(calib, corners=shift_right_corner, profiles=None)(img)
     roi = calib.roi
     (crop_shape, mask_shape, right), = seen
     assert crop_shape[:2] == mask_shape == (roi.h, roi.w)
