@@ -294,8 +294,8 @@ def _score_frames(frames, anns, labelled, args, view_size):
             corner_tiles.append(tile)
         if res.found and no_profiles[k][2] is not None:
             tile = _crop_view(frames[a.frame], res.contour, a.outer, view,
-                              f"frame {a.frame}: column scan {no_profiles[k][0]:.1f} % (red), "
-                              f"edge profiles {rows[-1]['error_pct_of_width']:.1f} % (blue)")
+                              f"frame {a.frame}: scan {no_profiles[k][0]:.1f} % (red), "
+                              f"profiles {rows[-1]['error_pct_of_width']:.1f} % (blue)")
             draw_contour(tile, no_profiles[k][2] - np.array([view.x, view.y]), (0, 0, 255), scale=3)
             profile_tiles.append(tile)
         if base is not None:

@@ -44,11 +44,11 @@ are in the coordinates of the image handed in, in the point order of
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Sequence
 
-import cv2
 import numpy as np
 
 from lipcap.errors import DatasetError, InputArrayError
@@ -119,11 +119,16 @@ class EdgeProfiles:
         if not all(math.isfinite(v) and v > 0 for v in self.inv_var):
             raise ValueError("inverse variances must be finite and > 0")
 
+    @functools.cached_property
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(mean (M, 2L+1, 3), inv_var (2L+1, 3))`` as float32 arrays."""
+        """``(mean (M, 2L+1, 3), inv_var (2L+1, 3))`` as float32 arrays (made once: a frame must not
+        pay for turning two thousand floats into an array)."""
         t = 2 * self.half + 1
-        return (np.asarray(self.mean, np.float32).reshape(self.points, t, 3),
-                np.asarray(self.inv_var, np.float32).reshape(t, 3))
+        mean = np.asarray(self.mean, np.float32).reshape(self.points, t, 3)
+        inv_var = np.asarray(self.inv_var, np.float32).reshape(t, 3)
+        mean.setflags(write=False)
+        inv_var.setflags(write=False)
+        return mean, inv_var
 
 
 def _check_contour(contour: np.ndarray, what: str = "contour") -> np.ndarray:
@@ -148,31 +153,14 @@ def outward_normals(contour: np.ndarray) -> np.ndarray:
     The tangent at a point is the chord between its two neighbours; the normal's side is chosen by
     the loop's orientation (signed area), so either direction of travel gives outward normals.
     """
-    c = np.asarray(contour, np.float64)
-    tan = np.roll(c, -1, axis=0) - np.roll(c, 1, axis=0)
-    tan /= np.maximum(np.hypot(tan[:, 0], tan[:, 1]), 1e-12)[:, None]
-    x, y = c[:, 0], c[:, 1]
-    area = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
-    # (ty, -tx) points out of a loop whose shoelace sum (y down) is positive: the outline order.
-    sign = 1.0 if area >= 0 else -1.0
-    return sign * np.stack([tan[:, 1], -tan[:, 0]], axis=1)
+    return kernels.loop_normals(np.ascontiguousarray(contour, np.float64))
 
 
-def _sample(image: np.ndarray, points: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """Bilinear BGR samples at ``points + offset × normal``: (M, T, 3) float32 (edge pixels repeat
-    beyond the image)."""
-    xy = points[:, None, :] + offsets[None, :, None] * normals[:, None, :]
-    mx, my = (np.ascontiguousarray(xy[..., k], np.float32) for k in (0, 1))
-    # Only the pixels round the contour are converted to float.
-    m = int(np.ceil(np.abs(offsets).max())) + 2
-    h, w = image.shape[:2]
-    x0, y0 = max(int(np.floor(mx.min())) - m, 0), max(int(np.floor(my.min())) - m, 0)
-    x1, y1 = min(int(np.ceil(mx.max())) + m + 1, w), min(int(np.ceil(my.max())) + m + 1, h)
-    if x1 <= x0 or y1 <= y0:  # the whole contour beyond the image: the border pixels
-        x0, y0, x1, y1 = min(max(x0, 0), w - 1), min(max(y0, 0), h - 1), w, h
-    part = image[y0:y1, x0:x1].astype(np.float32)
-    out = cv2.remap(part, mx - x0, my - y0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(points.shape[0], offsets.size, 3)
+def _sample(image: np.ndarray, points: np.ndarray, normals: np.ndarray, first: int, count: int) -> np.ndarray:
+    """Bilinear BGR samples at ``points + o × normal`` for ``o = first … first + count - 1``:
+    (M, count, 3) float32 (edge pixels repeat beyond the image)."""
+    return kernels.normal_samples(image, np.ascontiguousarray(points, np.float64),
+                                  np.ascontiguousarray(normals, np.float64), int(first), int(count))
 
 
 def _centred(profiles: np.ndarray) -> np.ndarray:
@@ -203,12 +191,11 @@ def fit_profiles(images: Sequence[np.ndarray], outlines: Sequence[np.ndarray], p
         raise DatasetError(f"{len(images)} images but {len(outlines)} outlines to learn edge profiles from")
     if len(images) < 2:
         raise DatasetError(f"edge profiles need at least 2 outlined frames, got {len(images)}")
-    offsets = np.arange(-half, half + 1, dtype=np.float64)
     samples = []
     for img, outline in zip(images, outlines):
         check_bgr_image(img)
         p = resample_halves(_check_contour(outline, "an outline"), points)
-        samples.append(_centred(_sample(img, p, outward_normals(p), offsets)))
+        samples.append(_centred(_sample(img, p, outward_normals(p), -half, 2 * half + 1)))
     x = np.asarray(samples, np.float64)  # (K, M, T, 3)
     mean = x.mean(axis=0)
     var = ((x - mean) ** 2).mean(axis=(0, 1))
@@ -221,7 +208,7 @@ def _gaussian_loop(d: np.ndarray, sigma: float) -> np.ndarray:
     """``d`` (M,) smoothed by a Gaussian of ``sigma`` places, round the closed loop."""
     if sigma <= 0:
         return d
-    r = min(int(math.ceil(3 * sigma)), d.size // 2)
+    r = min(math.ceil(3 * sigma), d.size // 2)
     k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
     k /= k.sum()
     return np.convolve(np.concatenate([d[-r:], d, d[:r]]) if r else d, k, mode="valid")
@@ -238,23 +225,11 @@ def profile_shifts(image: np.ndarray, contour: np.ndarray, profiles: EdgeProfile
         The best profile's variance-weighted squared distance from the model's, per sample and
         channel (about 1 for a profile like the calibration's).
     """
-    mean, inv_var = profiles.arrays()
+    mean, inv_var = profiles.arrays
     half, search = profiles.half, profiles.search
     p = resample_halves(contour, profiles.points)
-    s = _sample(image, p, outward_normals(p), np.arange(-half - search, half + search + 1, dtype=np.float64))
-    t = 2 * half + 1
-    windows = np.lib.stride_tricks.sliding_window_view(s, t, axis=1)  # (M, 2S+1, 3, T)
-    windows = np.swapaxes(windows, -1, -2)  # (M, 2S+1, T, 3)
-    d = _centred(windows) - mean[:, None]
-    cost = np.einsum("mktc,tc->mk", d * d, inv_var)
-    best = np.argmin(cost, axis=1)
-    shift = (best - search).astype(np.float64)
-    inner = (best > 0) & (best < 2 * search)
-    i, b = np.flatnonzero(inner), best[inner]
-    c0, c1, c2 = cost[i, b - 1], cost[i, b], cost[i, b + 1]
-    curv = c0 - 2 * c1 + c2
-    shift[i] += np.where(curv > 0, 0.5 * (c0 - c2) / np.where(curv > 0, curv, 1.0), 0.0)
-    return shift, cost[np.arange(cost.shape[0]), best] / (3 * t)
+    s = _sample(image, p, outward_normals(p), -half - search, 2 * (half + search) + 1)
+    return kernels.profile_search(s, mean, inv_var, search)
 
 
 def refine_contour(image: np.ndarray, contour: np.ndarray, profiles: EdgeProfiles) -> np.ndarray:

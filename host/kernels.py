@@ -468,6 +468,104 @@ def strided_medians(image, boxes):
 _warm = False
 
 
+@compiled
+def loop_normals(c):
+    """Outward unit normals of a closed loop (N, 2) float64: the chord between each point's
+    neighbours turned by 90°, to the side the loop's shoelace sum says is outside (y down: positive
+    for left corner → upper lip → right corner → lower lip); (N, 2)."""
+    n = c.shape[0]
+    area = 0.0
+    for i in range(n):
+        j = (i + 1) % n
+        area += c[i, 0] * c[j, 1] - c[j, 0] * c[i, 1]
+    sign = 1.0 if area >= 0.0 else -1.0
+    out = np.empty((n, 2))
+    for i in range(n):
+        tx = c[(i + 1) % n, 0] - c[(i - 1) % n, 0]
+        ty = c[(i + 1) % n, 1] - c[(i - 1) % n, 1]
+        norm = max(np.hypot(tx, ty), 1e-12)
+        out[i, 0] = sign * ty / norm
+        out[i, 1] = -sign * tx / norm
+    return out
+
+
+@compiled
+def normal_samples(image, points, normals, first, count):
+    """Bilinear colours of ``image`` (H, W, C) uint8 along each point's normal, at offsets ``first``,
+    ``first + 1`` … (``count`` of them) pixels: (M, count, C) float32. Pixel centres at integers;
+    beyond the image the nearest edge pixel (as OpenCV's BORDER_REPLICATE)."""
+    h, w, ch = image.shape
+    m = points.shape[0]
+    out = np.empty((m, count, ch), np.float32)
+    for j in range(m):
+        for k in range(count):
+            o = first + k
+            x = min(max(points[j, 0] + o * normals[j, 0], 0.0), w - 1.0)
+            y = min(max(points[j, 1] + o * normals[j, 1], 0.0), h - 1.0)
+            x0, y0 = int(x), int(y)
+            x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
+            fx, fy = x - x0, y - y0
+            for c in range(ch):
+                top = image[y0, x0, c] * (1.0 - fx) + image[y0, x1, c] * fx
+                bottom = image[y1, x0, c] * (1.0 - fx) + image[y1, x1, c] * fx
+                out[j, k, c] = top * (1.0 - fy) + bottom * fy
+    return out
+
+
+@compiled
+def profile_search(samples, mean, inv_var, search):
+    """Best shift of each place's profile (:func:`lipcap.host.edge_profiles.profile_shifts`).
+
+    Parameters
+    ----------
+    samples : (M, 2L + 2S + 1, C) float32
+        Colours along each place's normal at -L-S … +L+S px.
+    mean : (M, 2L + 1, C) float32
+        The model's profiles (each channel's profile mean removed).
+    inv_var : (2L + 1, C) float32
+    search : int
+        S.
+
+    Returns
+    -------
+    shift : (M,) float64
+        The shift (px, + outwards) whose profile, its channel means removed, is nearest the
+        model's; sub-pixel by a parabola through the costs either side.
+    distance : (M,) float64
+        That profile's variance-weighted squared distance per sample and channel.
+    """
+    m, _, ch = samples.shape
+    t = mean.shape[1]
+    nk = 2 * search + 1
+    shift = np.empty(m)
+    distance = np.empty(m)
+    cost = np.empty(nk)
+    for j in range(m):
+        for k in range(nk):
+            total = 0.0
+            for c in range(ch):
+                mu = 0.0
+                for i in range(t):
+                    mu += samples[j, k + i, c]
+                mu /= t
+                for i in range(t):
+                    d = samples[j, k + i, c] - mu - mean[j, i, c]
+                    total += d * d * inv_var[i, c]
+            cost[k] = total
+        b = 0
+        for k in range(1, nk):
+            if cost[k] < cost[b]:
+                b = k
+        s = float(b - search)
+        if 0 < b < nk - 1:
+            curv = cost[b - 1] - 2.0 * cost[b] + cost[b + 1]
+            if curv > 0.0:
+                s += 0.5 * (cost[b - 1] - cost[b + 1]) / curv
+        shift[j] = s
+        distance[j] = cost[b] / (t * ch)
+    return shift, distance
+
+
 def warm_up() -> None:
     """Load (the first time on a machine: compile, seconds) every kernel for the array kinds the
     chain hands them — contiguous and strided views, 8-bit and float planes — once per process,
@@ -501,4 +599,9 @@ def warm_up() -> None:
     mean = np.zeros(16)
     fit_edges(x, top + 0.0, bottom + 0.0, np.array([0.0, 5.0]), np.array([12.0, 5.0]), mean,
               np.eye(16)[:2].copy(), np.zeros(2), True, 8, 3.0, 1.0, 3)
+    loop = np.array([[0.0, 5.0], [6.0, 2.0], [12.0, 5.0], [6.0, 8.0]])
+    for img in (frame, frame[1:11, 1:15]):
+        normal_samples(img, loop, loop_normals(loop), -2, 5)
+    profile_search(np.zeros((4, 7, 3), np.float32), np.zeros((4, 3, 3), np.float32),
+                   np.ones((3, 3), np.float32), 2)
     _warm = True

@@ -185,3 +185,44 @@ def test_smoothing_window_is_exact_on_a_textured_plane():
         grow = int(np.ceil(3 * sigma)) + PLANE_REACH  # the kernel's reach and the contour's
         np.testing.assert_array_equal(plane[80 - grow : 110 + grow, 90 - grow : 170 + grow],
                                       full[80 - grow : 110 + grow, 90 - grow : 170 + grow])
+
+
+def test_normal_samples_are_bilinear_with_edges_repeated():
+    from scipy.ndimage import map_coordinates
+
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (40, 60, 3), dtype=np.uint8)
+    for view in (img, img[3:35, 5:50]):
+        pts = rng.uniform(-3, 62, (25, 2))  # some beyond the image
+        ang = rng.uniform(0, 2 * np.pi, 25)
+        nor = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        got = kernels.normal_samples(view, pts, nor, -4, 9)
+        off = np.arange(-4, 5)
+        x = np.clip(pts[:, None, 0] + off * nor[:, None, 0], 0, view.shape[1] - 1)
+        y = np.clip(pts[:, None, 1] + off * nor[:, None, 1], 0, view.shape[0] - 1)
+        want = np.stack([map_coordinates(view[..., c].astype(np.float64), [y.ravel(), x.ravel()], order=1)
+                         .reshape(x.shape) for c in range(3)], axis=-1)
+        np.testing.assert_allclose(got, want, atol=1e-3)
+
+
+def test_profile_search_matches_numpy():
+    rng = np.random.default_rng(4)
+    m, half, search = 12, 4, 3
+    t = 2 * half + 1
+    samples = rng.normal(100, 20, (m, t + 2 * search, 3)).astype(np.float32)
+    mean = rng.normal(0, 10, (m, t, 3)).astype(np.float32)
+    inv_var = rng.uniform(0.01, 0.1, (t, 3)).astype(np.float32)
+    shift, distance = kernels.profile_search(samples, mean, inv_var, search)
+    windows = np.swapaxes(np.lib.stride_tricks.sliding_window_view(samples.astype(np.float64), t, axis=1), -1, -2)
+    d = windows - windows.mean(axis=-2, keepdims=True) - mean[:, None]
+    cost = np.einsum("mktc,tc->mk", d * d, inv_var.astype(np.float64))
+    best = cost.argmin(axis=1)
+    np.testing.assert_allclose(distance, cost[np.arange(m), best] / (3 * t), rtol=1e-5)
+    for j in range(m):
+        b = best[j]
+        want = b - search
+        if 0 < b < 2 * search:
+            c0, c1, c2 = cost[j, b - 1 : b + 2]
+            want += 0.5 * (c0 - c2) / (c0 - 2 * c1 + c2)
+        assert abs(shift[j] - want) < 1e-4
+        assert abs(shift[j] - (b - search)) <= 0.5 + 1e-9  # the parabola stays within its cell
