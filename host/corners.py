@@ -175,13 +175,15 @@ def _retaper(x, top, bottom, cols, rows, cx, cy, side, power):
         if (x[i] - cx) * side > -1.0:
             continue
         xi = int(x[i])
-        one_lip = False
+        # Columns further in than the walk's start are held against its first row: the start
+        # column may itself hold one lip, and so may a few beyond it (an open mouth's shaded
+        # corner band missing from the mask).
+        v = rows[0] if cols.size else -1.0
         for j in range(cols.size):
             if cols[j] == xi:
                 v = rows[j]
-                one_lip = not (top[i] < v - 1.0 and bottom[i] > v + 1.0)
                 break
-        if one_lip:
+        if cols.size and not (top[i] < v - 1.0 and bottom[i] > v + 1.0):
             continue
         keep = i
         break

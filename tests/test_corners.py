@@ -74,6 +74,20 @@ def test_open_mouth_end_columns_with_one_lip_are_dropped():
     assert np.all(out.bottom[near] > out.right[1])
 
 
+def test_one_lip_columns_beyond_the_walks_start_are_dropped_too():
+    # The upper lip's shaded end missed over 20 px, farther in than where the valley walk starts
+    # (8 % of the width inside the mask's end): no column there may keep the lower lip's top as
+    # its "top" edge (a vertical drop in the contour, py-feat frame 264's worst point).
+    img, lips, dark = _picture(crease_x=(X0 + 2, X1 - 2), open_mouth=3.0)
+    mask = _short_mask(lips, dark, 8)
+    mask[: int(YC), int(X1 - 30) :] = False
+    out = corner_step(img, mask, lip_edges(img, mask))
+    assert abs(out.right[0] - (X1 - 2)) <= 2.0
+    near = out.x > X1 - 30
+    assert near.any() and np.all(out.top[near] < out.right[1])
+    assert np.all(np.diff(out.top[near]) > 0)  # falling onto the corner, no step down to the lower lip
+
+
 def test_a_valley_ending_inside_the_mask_keeps_its_corners():
     # Lips that join beyond the mouth line (the synthetic recordings' commissures): the mask's
     # corners are lip pixels and stay.
