@@ -45,6 +45,14 @@ def _crop_view(frame, contour, truth, roi, label):
                    None if truth is None else truth - off, scale=3, label=label)
 
 
+def _two_contours(frame, res, other, a, view, label):
+    """:func:`_crop_view` of ``view`` with a second contour (red) beside the extraction's (blue)."""
+    tile = _crop_view(frame, res.contour, a.outer, view, label)
+    if other is not None:
+        draw_contour(tile, other - np.array([view.x, view.y]), (0, 0, 255), scale=3)
+    return tile
+
+
 def _sheet(tiles):
     """Tiles two by two (a black tile fills an odd count)."""
     return np.vstack([np.hstack(tiles[i : i + 2]) if i + 1 < len(tiles) else
@@ -287,25 +295,19 @@ def _score_frames(frames, anns, labelled, args, view_size):
         view = Roi(max(cx - vw // 2, 0), max(cy - vh // 2, 0), vw, vh)
         tiles.append(_crop_view(frames[a.frame], res.contour, a.outer, view, label))
         if res.found and mask_corners[k][2] is not None:
-            tile = _crop_view(frames[a.frame], res.contour, a.outer, view,
-                              f"frame {a.frame} corners: mask {mask_corners[k][0]:.1f} % (red), "
-                              f"valley {rows[-1]['error_pct_of_width']:.1f} % (blue)")
-            draw_contour(tile, mask_corners[k][2] - np.array([view.x, view.y]), (0, 0, 255), scale=3)
-            corner_tiles.append(tile)
+            corner_tiles.append(_two_contours(frames[a.frame], res, mask_corners[k][2], a, view,
+                                              f"frame {a.frame} corners: mask {mask_corners[k][0]:.1f} % (red), "
+                                              f"valley {rows[-1]['error_pct_of_width']:.1f} % (blue)"))
         if res.found and no_profiles[k][2] is not None:
-            tile = _crop_view(frames[a.frame], res.contour, a.outer, view,
-                              f"frame {a.frame}: scan {no_profiles[k][0]:.1f} % (red), "
-                              f"profiles {rows[-1]['error_pct_of_width']:.1f} % (blue)")
-            draw_contour(tile, no_profiles[k][2] - np.array([view.x, view.y]), (0, 0, 255), scale=3)
-            profile_tiles.append(tile)
+            profile_tiles.append(_two_contours(frames[a.frame], res, no_profiles[k][2], a, view,
+                                               f"frame {a.frame}: scan {no_profiles[k][0]:.1f} % (red), "
+                                               f"profiles {rows[-1]['error_pct_of_width']:.1f} % (blue)"))
         if base is not None:
             b_res, b_err = base[k]
             pct = [("-" if e is None else f"{100 * e / a.width:.1f} %") for e in (b_err, err)]
-            tile = _crop_view(frames[a.frame], res.contour, a.outer, view,
-                              f"frame {a.frame}: {args.compare_with} {pct[0]} (red), {args.classifier} {pct[1]} (blue)")
-            if b_res.found:
-                draw_contour(tile, b_res.contour - np.array([view.x, view.y]), (0, 0, 255), scale=3)
-            compare.append(tile)
+            compare.append(_two_contours(frames[a.frame], res, b_res.contour if b_res.found else None, a, view,
+                                         f"frame {a.frame}: {args.compare_with} {pct[0]} (red), "
+                                         f"{args.classifier} {pct[1]} (blue)"))
         _print_row(a, res, err, rows[-1], own_mask_corners)
     return rows, tiles, corner_tiles, compare, profile_tiles
 
