@@ -233,7 +233,9 @@ def _print_row(a, res, err, row, own_mask_corners):
     spread = row["annotator_spread_pct_of_width"]
     print(f"frame {a.frame:4d} ({a.placement}): " + (f"error {err:.2f} px ({100 * err / a.width:.1f} % of the "
                                                      f"{a.width:.0f} px lip width)" if err is not None
-                                                     else "lips not found")
+                                                     else "lips refused: their edges look unlike the "
+                                                     f"speaker's (profile misfit {res.profile_misfit:.2f})"
+                                                     if res.profile_refused else "lips not found")
           + ("" if not row["error_pct_by"] else
              " [" + ", ".join(f"vs {k} alone: {v:.1f} %" for k, v in row["error_pct_by"].items()) + "]")
           + ("" if spread is None else f"; annotators {spread:.1f} % apart")
@@ -264,6 +266,7 @@ def _score_frames(frames, anns, labelled, args, view_size):
         spread = annotator_spread(a)
         rows.append({"own_mask_error_pct_of_width": own_err, "own_mask_iou": own_iou, "frame": a.frame,
                      "found": res.found, "at_roi_edge": res.at_roi_edge, "error_px": err,
+                     "profile_misfit": res.profile_misfit, "profile_refused": res.profile_refused,
                      "mask_corners_error_pct_of_width": mask_corners[k][0],
                      "mask_corners_worst_point_pct_of_width": mask_corners[k][1],
                      "own_mask_mask_corners_error_pct_of_width": own_mask_corners,

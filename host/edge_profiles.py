@@ -85,6 +85,11 @@ class EdgeProfiles:
         thin lip over the cavity, a hand, a profile the calibration never showed).
     smooth : float
         Gaussian smoothing of the shifts round the mouth, in places (0: none).
+    misfit_max : float
+        A frame whose places, after the search, match the model this badly (the median distance,
+        in the units of ``gate``) shows lips unlike the speaker's: a lip the mask missed, another
+        mouth shape or light than the calibration ever saw. It is reported without lips (held by a
+        run) rather than sent as a wrong shape.
     n_frames : int
         Frames the model was learnt from.
     """
@@ -97,6 +102,7 @@ class EdgeProfiles:
     iterations: int = 2
     gate: float = 5.0
     smooth: float = 2.0
+    misfit_max: float = 2.0
     n_frames: int = 0
 
     def __post_init__(self) -> None:
@@ -107,6 +113,8 @@ class EdgeProfiles:
                              f"search {self.search}, iterations {self.iterations}")
         if not (self.gate > 0 and math.isfinite(self.gate)):
             raise ValueError(f"gate must be a finite number > 0, got {self.gate}")
+        if not (self.misfit_max > 0 and math.isfinite(self.misfit_max)):
+            raise ValueError(f"misfit_max must be a finite number > 0, got {self.misfit_max}")
         if not (0.0 <= self.smooth <= self.points):
             raise ValueError(f"smooth must be within [0, points], got {self.smooth}")
         t = 2 * self.half + 1
@@ -232,7 +240,33 @@ def profile_shifts(image: np.ndarray, contour: np.ndarray, profiles: EdgeProfile
     return kernels.profile_search(s, mean, inv_var, search)
 
 
+@dataclass(frozen=True)
+class ProfileFit:
+    """Result of :func:`fit_contour`.
+
+    Attributes
+    ----------
+    contour : ndarray, shape (N, 2), float64
+        The refined contour.
+    misfit : float
+        Median over the places of their best profile's distance in the last round (the units of
+        :attr:`EdgeProfiles.gate`; about 0.2-0.9 on real held-out frames whose lips the mask found).
+    """
+
+    contour: np.ndarray
+    misfit: float
+
+    def refused(self, profiles: EdgeProfiles) -> bool:
+        """Whether the lips look too unlike the speaker's to be sent (``misfit > misfit_max``)."""
+        return not self.misfit <= profiles.misfit_max
+
+
 def refine_contour(image: np.ndarray, contour: np.ndarray, profiles: EdgeProfiles) -> np.ndarray:
+    """The contour of :func:`fit_contour`."""
+    return fit_contour(image, contour, profiles).contour
+
+
+def fit_contour(image: np.ndarray, contour: np.ndarray, profiles: EdgeProfiles) -> ProfileFit:
     """Move a contour to where the image across it looks like the speaker's outline (module docstring).
 
     Parameters
@@ -245,9 +279,9 @@ def refine_contour(image: np.ndarray, contour: np.ndarray, profiles: EdgeProfile
 
     Returns
     -------
-    ndarray, shape (N, 2), float64
-        The refined contour, same order; each point moved at most ``search × iterations`` pixels
-        (the input itself should a round give anything not finite).
+    ProfileFit
+        The refined contour, same order, each point moved at most ``search × iterations`` pixels
+        (the input itself should a round give anything not finite), and how well it matched.
 
     Raises
     ------
@@ -259,8 +293,10 @@ def refine_contour(image: np.ndarray, contour: np.ndarray, profiles: EdgeProfile
     n, m = c.shape[0], profiles.points
     # Place j sits at fraction j/M of the loop's point order, point i at i/N.
     at = np.arange(n) * (m / n)
+    misfit = math.inf
     for _ in range(profiles.iterations):
         d, distance = profile_shifts(image, c, profiles)
+        misfit = float(np.median(distance))
         # Places with no edge like the speaker's within reach do not move, nor pull their neighbours.
         w = (distance <= profiles.gate).astype(np.float64)
         ws = _gaussian_loop(w, profiles.smooth)
@@ -268,6 +304,6 @@ def refine_contour(image: np.ndarray, contour: np.ndarray, profiles: EdgeProfile
         d = np.interp(at, np.arange(m + 1), np.append(d, d[0]))
         moved = c + d[:, None] * outward_normals(c)
         if not np.isfinite(moved).all():
-            return c
+            return ProfileFit(c, math.inf)
         c = resample_halves(moved, n)
-    return c
+    return ProfileFit(c, misfit)

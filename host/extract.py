@@ -16,7 +16,7 @@ from . import kernels
 from .calib import LipCalibration, Roi
 from .classifier import ProbabilityLUT
 from .contour import PLANE_REACH, lip_edges, outline
-from .edge_profiles import refine_contour
+from .edge_profiles import fit_contour
 from .lighting import LightingCorrection
 from .regions import keep_lip_regions
 from .shape_fit import constrain_edges
@@ -53,6 +53,13 @@ class Extraction:
         the calibrated ROI and the contour there is the ROI's edge, not the lip's.
     shape_replaced : int
         Edge columns the lip shape model replaced (:mod:`lipcap.host.shape_fit`; 0 without a model).
+    profile_misfit : float or None
+        How unlike the speaker's edge profiles the lips' edges looked
+        (:class:`~lipcap.host.edge_profiles.ProfileFit`); None without profiles.
+    profile_refused : bool
+        The lips looked too unlike the speaker's (``profile_misfit`` beyond the calibration's
+        ``misfit_max``: typically a lip the mask missed): reported without lips (``found`` False)
+        rather than as a wrong shape; a run holds its last pose.
     """
 
     found: bool
@@ -65,6 +72,8 @@ class Extraction:
     light_uncorrectable: bool = False
     at_roi_edge: bool = False
     shape_replaced: int = 0
+    profile_misfit: float | None = None
+    profile_refused: bool = False
 
 
 def calibrated_corners(calib: LipCalibration):
@@ -220,16 +229,23 @@ def extract_contour(
         edges, replaced = fit.edges, fit.replaced
     contour = outline(edges, n_points)
     t4 = time.perf_counter()
+    misfit = None
+    refused = False
     if profiles is not None:
         off = np.array([roi.x, roi.y], np.float64)
-        contour = refine_contour(crop, contour - off, profiles) + off
+        fit = fit_contour(crop, contour - off, profiles)
+        contour, misfit, refused = fit.contour + off, fit.misfit, fit.refused(profiles)
     if timings is not None:
         timings["contour"] = t3 - t2
         timings["shape_fit"] = t4 - t3
         timings["profiles"] = time.perf_counter() - t4
     x0, y0, x1, y1 = regions.bbox
     edge = x0 == 0 or y0 == 0 or x1 == roi.w - 1 or y1 == roi.h - 1
-    return Extraction(True, contour, regions.mask, roi, at_roi_edge=bool(edge), shape_replaced=replaced)
+    if refused:
+        return Extraction(False, None, regions.mask, roi, at_roi_edge=bool(edge), shape_replaced=replaced,
+                          profile_misfit=misfit, profile_refused=True)
+    return Extraction(True, contour, regions.mask, roi, at_roi_edge=bool(edge), shape_replaced=replaced,
+                      profile_misfit=misfit)
 
 
 class Extractor:

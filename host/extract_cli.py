@@ -154,6 +154,8 @@ class ExtractChain:
                                     coefficients=coeffs)
                 if result.at_roi_edge:
                     line["at_roi_edge"] = True
+                if result.profile_refused:
+                    line["profile_refused"] = True
                 if not result.found:
                     coeffs = None  # contour_line writes coefficients only with a contour
             if pose is not None:
@@ -176,7 +178,7 @@ def main_extract(args: argparse.Namespace) -> int:
     tracker, follower = chain.tracker, chain.follower
     total = count_frames(source)
     out = Path(args.out)
-    n_found = n_bad = n_edge = n = 0
+    n_found = n_bad = n_edge = n_refused = n = 0
     with atomic_file(out) as tmp, tmp.open("w") as fh, tqdm(total=total, unit="frame", file=sys.stderr,
                                    desc="extract", disable=None) as bar:
         for item in chain.lines(source, fps):
@@ -187,6 +189,7 @@ def main_extract(args: argparse.Namespace) -> int:
                 n_bad += 1
             else:
                 n_edge += bool(line.get("at_roi_edge"))
+                n_refused += bool(line.get("profile_refused"))
                 n_found += line["found"]
             fh.write(json.dumps(line) + "\n")
             n += 1
@@ -196,6 +199,10 @@ def main_extract(args: argparse.Namespace) -> int:
             + (f", ROI moved on {follower.moves} frames, by {follower.offset} in all" if follower else ""))
     print(f"lipcap extract: {n} frames ({mode}), lips found in {n_found}, unreadable {n_bad} → {out}",
           file=sys.stderr)
+    if n_refused:
+        print(f"lipcap extract: in {n_refused} frames the lips' edges looked unlike the calibration's edge "
+              "profiles (\"profile_refused\": a lip the mask missed, or light or a mouth shape the calibration "
+              "never saw); they count as frames without lips", file=sys.stderr)
     if n_edge:
         print(f"lipcap extract: in {n_edge} frames the lips reach the calibrated ROI's edge (\"at_roi_edge\"): "
               "the contour there follows the ROI, not the lip; recalibrate with a wider --margin",

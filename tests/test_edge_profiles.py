@@ -133,6 +133,25 @@ def test_calibration_keeps_profiles_that_help_and_extraction_uses_them(outlined_
     assert np.mean(e_with) < 0.5 * np.mean(e_without)
 
 
+def test_lips_unlike_the_speakers_are_refused_not_sent(outlined_calibration):
+    """A frame whose lip edges look like none the calibration saw (here: heavily blurred, as a lip
+    the mask half-missed or a face out of focus) is reported without lips; the speaker's own frames
+    are not."""
+    import cv2
+
+    res, held_out, _ = outlined_calibration
+    ex = Extractor(res.calibration, adapt_lighting=False)
+    own = [ex(f.image) for f in held_out]
+    assert all(r.found and not r.profile_refused for r in own)
+    assert max(r.profile_misfit for r in own) < 1.0
+    smeared = ex(cv2.GaussianBlur(held_out[0].image, (0, 0), 4.0))
+    assert smeared.profile_refused and not smeared.found and smeared.contour is None
+    assert smeared.profile_misfit > res.calibration.profiles.misfit_max
+    # Without profiles the same frame is "found": the refusal is the profiles' evidence.
+    assert Extractor(res.calibration, adapt_lighting=False, profiles=None)(
+        cv2.GaussianBlur(held_out[0].image, (0, 0), 4.0)).found
+
+
 def test_calibration_leaves_profiles_out_where_they_do_not_help():
     """Masks alone on sharp synthetic lips: the column scan is already at their edge."""
     frames = list(generate_sequence(10, seed=32, subject=1))
@@ -189,6 +208,7 @@ def test_real_lips_come_closer_to_the_hand_outline_when_cached():
         assert res.calibration.profiles is not None, res.profiles_error_px
         plain = Extractor(res.calibration, profiles=None)(frames[held])
         refined = Extractor(res.calibration)(frames[held])
+        assert refined.found and refined.profile_misfit < 1.0  # real lips the mask found are not refused
         before, after = (contour_error(r.contour, truth.outer) for r in (plain, refined))
         # Measured: 18: 1.67 -> 0.67 px, 0: 1.46 -> 1.17 px.
         assert after < 0.85 * before, (held, before, after)
