@@ -304,6 +304,21 @@ def _fit_classifier(crops, masks, min_area, max_area):
 PROFILE_MIN_GAIN = (0.05, 0.05)
 
 
+def _check_outline(name: str, outline) -> None:
+    """A frame's outline must be finite (x, y) points in :func:`outer_contour`'s order: an even number,
+    point 0 the left corner (smallest x), point N/2 the right one, the upper lip first. An outline
+    starting elsewhere would teach the edge profiles the wrong places, silently."""
+    o = np.asarray(outline)
+    if o.ndim != 2 or o.shape[1] != 2 or o.shape[0] < 4 or o.shape[0] % 2 or not np.isfinite(o).all():
+        raise DatasetError(f"{name}: its outline must be finite (x, y) points, an even number >= 4, "
+                           f"got shape {o.shape}")
+    half = o.shape[0] // 2
+    if (o[0, 0] > o[:, 0].min() + 0.5 or o[half, 0] < o[:, 0].max() - 0.5
+            or o[1:half, 1].mean() >= o[half + 1 :, 1].mean()):
+        raise DatasetError(f"{name}: its outline must start at the left mouth corner, run along the upper lip "
+                           "to the right corner (point N/2) and back along the lower lip")
+
+
 def _outline_in(f: LabelledFrame, roi: Roi, crop: np.ndarray, mask: np.ndarray) -> Optional[np.ndarray]:
     """A frame's outline in ROI coordinates: its own, else its mask's (None: the mask spans < 2 columns)."""
     if f.outline is not None:
@@ -376,10 +391,7 @@ def calibrate_thresholds(
         if not f.mask.any():
             raise DatasetError(f"{f.name}: mask has no lip pixels (white = lip)")
         if f.outline is not None:
-            o = np.asarray(f.outline)
-            if o.ndim != 2 or o.shape[1] != 2 or o.shape[0] < 4 or o.shape[0] % 2 or not np.isfinite(o).all():
-                raise DatasetError(f"{f.name}: its outline must be finite (x, y) points, an even number >= 4, "
-                                   f"got shape {o.shape}")
+            _check_outline(f.name, f.outline)
     roi = choose_roi([f.mask for f in frames], margin)
     lip_h, other_h = _histograms(frames, roi)
     c_lip, c_other = _summed_area(lip_h), _summed_area(other_h)

@@ -141,10 +141,10 @@ def _extract_one(extractor, frame, follow):
     calib = extractor.calib
     follower = RoiFollower(calib.roi, calib.frame_size)
     for _ in range(FOLLOW_MOVES):
-        if not (res.found and res.at_roi_edge):
+        if not (res.has_lip_regions and res.at_roi_edge):
             break
         roi = follower.roi
-        if follower.update(res.found, res.at_roi_edge, res.mask) == roi:
+        if follower.update(res.has_lip_regions, res.at_roi_edge, res.mask) == roi:
             break  # at the frame's border: nowhere to move
         res = extractor(frame, roi=follower.roi)
     return res
@@ -462,7 +462,7 @@ def _evaluate_clip(args: argparse.Namespace, out: Path, anns) -> dict:
                 tracks["valley"].append(_corners_of(res))
                 tracks["mask"].append(_corners_of(plain(f, t=k / CLIP_FPS, roi=roi)))
             if follower is not None:
-                follower.update(res.found, res.at_roi_edge, res.mask)
+                follower.update(res.has_lip_regions, res.at_roi_edge, res.mask)
             found += res.found
             at_edge += res.at_roi_edge
             fh.write(json.dumps({"frame": k, "found": bool(res.found), "contour": None if not res.found else

@@ -24,7 +24,8 @@ place round the mouth, and moves a contour to where the image looks so:
    ``-search … +search`` along the normal; the shift whose profile is nearest
    the model's (variance-weighted squared distance) wins, refined to a
    fraction of a pixel by a parabola through its neighbours. A place whose
-   best profile is still far from the model's (``gate``) keeps its position.
+   best profile is still far from the model's (``gate``) has no say: it takes
+   its neighbours' smoothed shift (and stays put where they have no say either).
    The shifts are smoothed round the mouth (a Gaussian of ``smooth`` places: neighbouring
    places of a lip edge move together, a lone pixel does not make a notch),
    spread to every contour point and applied along the points' normals; the
@@ -37,6 +38,11 @@ find a lost lip. Calibration keeps the profiles only where they bring its own
 frames' contours closer to their outlines, each frame scored with profiles
 learnt from the others (:mod:`lipcap.calibration.thresholds`): on the sharp
 synthetic faces the column scan is already within 0.1 px and they are left out.
+
+The extraction searches the ROI crop (all an OAK sends): beyond its border the
+edge pixels repeat, so lips the ROI cuts look unlike the speaker's and are
+refused; their mask still touches the border (``at_roi_edge``), which is what a
+followed ROI moves towards (:attr:`lipcap.host.extract.Extraction.has_lip_regions`).
 
 Coordinates: ``x`` = column, ``y`` = row, pixel centres at integers; contours
 are in the coordinates of the image handed in, in the point order of
@@ -81,8 +87,9 @@ class EdgeProfiles:
     gate : float
         A place whose best profile lies farther than this from the model's (variance-weighted squared
         distance per sample and channel; about 1 at the calibration's outlines) has no edge like the
-        speaker's within reach: it is not moved and does not pull its neighbours (an open mouth's
-        thin lip over the cavity, a hand, a profile the calibration never showed).
+        speaker's within reach (an open mouth's thin lip over the cavity, a hand, a profile the
+        calibration never showed): its own shift does not count, it moves with its neighbours'
+        smoothed shift, or not at all where they too are beyond the gate.
     smooth : float
         Gaussian smoothing of the shifts round the mouth, in places (0: none).
     misfit_max : float
@@ -106,6 +113,14 @@ class EdgeProfiles:
     n_frames: int = 0
 
     def __post_init__(self) -> None:
+        for name in ("points", "half", "search", "iterations", "n_frames"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ValueError(f"{name} must be an integer, got {v!r}")
+        if not (isinstance(self.mean, tuple) and isinstance(self.inv_var, tuple)):
+            raise ValueError("mean and inv_var must be tuples of floats")
+        if self.n_frames < 0:
+            raise ValueError(f"n_frames must be >= 0, got {self.n_frames}")
         if self.points < 4 or self.points % 2:
             raise ValueError(f"points must be an even number >= 4, got {self.points}")
         if not (1 <= self.half <= 32 and 1 <= self.search <= 32 and 1 <= self.iterations <= 10):
@@ -122,10 +137,13 @@ class EdgeProfiles:
             raise ValueError(f"profile model of {self.points} places and {t}-sample profiles needs "
                              f"{self.points * t * 3} means and {t * 3} inverse variances, got "
                              f"{len(self.mean)} and {len(self.inv_var)}")
-        if not all(math.isfinite(v) for v in self.mean):
-            raise ValueError("profile means must be finite")
-        if not all(math.isfinite(v) and v > 0 for v in self.inv_var):
-            raise ValueError("inverse variances must be finite and > 0")
+        # Checked as the search uses them: float32 (a value finite in float64 may not be there).
+        with np.errstate(over="ignore", under="ignore"):
+            mean, inv_var = np.asarray(self.mean, np.float32), np.asarray(self.inv_var, np.float32)
+        if not np.isfinite(mean).all():
+            raise ValueError("profile means must be finite (as float32)")
+        if not (np.isfinite(inv_var).all() and (inv_var > 0).all()):
+            raise ValueError("inverse variances must be finite and > 0 (as float32)")
 
     @functools.cached_property
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
@@ -149,6 +167,8 @@ def _check_contour(contour: np.ndarray, what: str = "contour") -> np.ndarray:
 def resample_halves(contour: np.ndarray, n: int) -> np.ndarray:
     """A contour in :func:`~lipcap.host.contour.outer_contour`'s order resampled to ``n`` points
     (even), ``n/2`` evenly by arc length along each half: (n, 2)."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 4 or n % 2:
+        raise InputArrayError(f"points must be an even number >= 4, got {n!r}")
     c = _check_contour(contour)
     loop = np.vstack([c, c[:1]])
     return kernels.resample_loop(np.ascontiguousarray(loop[:, 0]), np.ascontiguousarray(loop[:, 1]),
@@ -194,7 +214,10 @@ def fit_profiles(images: Sequence[np.ndarray], outlines: Sequence[np.ndarray], p
         With fewer than two frames, or as many images as outlines not given.
     InputArrayError
         On a malformed image or outline.
+    ValueError
+        On ``points``, ``half`` or ``search`` out of :class:`EdgeProfiles`' ranges.
     """
+    images, outlines = list(images), list(outlines)
     if len(images) != len(outlines):
         raise DatasetError(f"{len(images)} images but {len(outlines)} outlines to learn edge profiles from")
     if len(images) < 2:
@@ -249,8 +272,10 @@ class ProfileFit:
     contour : ndarray, shape (N, 2), float64
         The refined contour.
     misfit : float
-        Median over the places of their best profile's distance in the last round (the units of
-        :attr:`EdgeProfiles.gate`; about 0.2-0.9 on real held-out frames whose lips the mask found).
+        Median over the places of their best profile's distance in the last round, i.e. at the
+        best shifts before they were smoothed and applied (the units of :attr:`EdgeProfiles.gate`;
+        about 0.2-0.9 on real held-out frames whose lips the mask found); inf when a round gave
+        anything not finite.
     """
 
     contour: np.ndarray
@@ -280,8 +305,9 @@ def fit_contour(image: np.ndarray, contour: np.ndarray, profiles: EdgeProfiles) 
     Returns
     -------
     ProfileFit
-        The refined contour, same order, each point moved at most ``search × iterations`` pixels
-        (the input itself should a round give anything not finite), and how well it matched.
+        The refined contour, same order, each point moved at most ``search × iterations`` pixels,
+        and how well it matched (should a round give anything not finite: the contour before that
+        round, with an infinite misfit, which a caller refuses).
 
     Raises
     ------

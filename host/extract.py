@@ -75,6 +75,13 @@ class Extraction:
     profile_misfit: float | None = None
     profile_refused: bool = False
 
+    @property
+    def has_lip_regions(self) -> bool:
+        """Lip regions were kept, whether or not a contour was sent: ``found``, or refused by the edge
+        profiles (whose mask still says where the lips are: what a followed ROI moves towards; lips cut by
+        the ROI's border look unlike the speaker's and would otherwise never be followed)."""
+        return self.found or self.profile_refused
+
 
 def calibrated_corners(calib: LipCalibration):
     """The corner step the calibration asks for (:func:`lipcap.host.corners.corner_step` when its

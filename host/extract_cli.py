@@ -144,7 +144,7 @@ class ExtractChain:
             else:
                 result = extractor(frame.image, t=t, roi=None if follower is None else follower.roi)
                 if follower is not None:
-                    follower.update(result.found, result.at_roi_edge, result.mask)
+                    follower.update(result.has_lip_regions, result.at_roi_edge, result.mask)
                 coeffs = model.project(result.contour) if (model is not None and result.found) else None
                 pose = None
                 if tracker is not None:

@@ -232,7 +232,7 @@ def main_run(args: argparse.Namespace) -> int:
             res = extractor(frame.image, roi_applied=roi_applied, t=frame.timestamp_s, timings=parts,
                             roi=None if follower is None else follower.roi)
             if follower is not None:
-                follower.update(res.found, res.at_roi_edge, res.mask)
+                follower.update(res.has_lip_regions, res.at_roi_edge, res.mask)
             light_limited += res.light_limited
             at_edge += res.at_roi_edge
             t2 = time.perf_counter()

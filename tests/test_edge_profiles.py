@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
+from lipcap.calibration.thresholds import PROFILE_MIN_GAIN, LabelledFrame, calibrate_thresholds
 from lipcap.errors import DatasetError, FileFormatError, InputArrayError
 from lipcap.hil_sim.synth import generate_sequence
 from lipcap.host.calib import LipCalibration
@@ -106,6 +106,15 @@ def test_bad_inputs_are_refused(trained):
         dataclasses.replace(trained, inv_var=(0.0,) + trained.inv_var[1:])
     with pytest.raises(ValueError, match="even"):
         EdgeProfiles(points=5, half=1, search=1, mean=(0.0,) * 45, inv_var=(1.0,) * 9)
+    with pytest.raises(ValueError, match="half must be an integer"):
+        dataclasses.replace(trained, half=1.5)
+    with pytest.raises(ValueError, match="tuples"):
+        dataclasses.replace(trained, mean=np.asarray(trained.mean))
+    # Finite in float64, not in the float32 the search uses.
+    with pytest.raises(ValueError, match="float32"):
+        dataclasses.replace(trained, inv_var=(1e-50,) * len(trained.inv_var))
+    with pytest.raises(InputArrayError, match="even number >= 4"):
+        resample_halves(truth, 7)
 
 
 @pytest.fixture(scope="module")
@@ -152,16 +161,39 @@ def test_lips_unlike_the_speakers_are_refused_not_sent(outlined_calibration):
         cv2.GaussianBlur(held_out[0].image, (0, 0), 4.0)).found
 
 
+def test_lips_the_roi_cuts_are_refused_but_still_followed(outlined_calibration):
+    """Lips half outside the ROI look unlike the speaker's (the crop's border repeats): refused, yet
+    their mask touches the border, so a followed ROI moves to them and they are found again."""
+    from lipcap.host.roi_follow import RoiFollower
+
+    res, held_out, _ = outlined_calibration
+    calib = res.calibration
+    ex = Extractor(calib, adapt_lighting=False)
+    follower = RoiFollower(calib.roi, calib.frame_size)
+    shifted = [np.roll(f.image, -(calib.roi.h // 2), axis=0) for f in held_out]  # the mouth rose
+    first = ex(shifted[0], roi=follower.roi)
+    assert not first.found and first.has_lip_regions and first.at_roi_edge
+    found = []
+    for _ in range(8):
+        for img in shifted:
+            r = ex(img, roi=follower.roi)
+            follower.update(r.has_lip_regions, r.at_roi_edge, r.mask)
+            found.append(r.found)
+    assert follower.moves > 0 and all(found[-len(shifted):])
+
+
 def test_calibration_leaves_profiles_out_where_they_do_not_help():
     """Masks alone on sharp synthetic lips: the column scan is already at their edge."""
     frames = list(generate_sequence(10, seed=32, subject=1))
     res = calibrate_thresholds([LabelledFrame(str(k), f.image, f.lip_mask) for k, f in enumerate(frames)])
     plain_err, refined_err = res.profiles_error_px
-    assert (res.calibration.profiles is None) == (refined_err >= plain_err)
-    assert res.calibration.profiles is None
+    gain_frac, gain_px = PROFILE_MIN_GAIN
+    kept = refined_err <= min(plain_err * (1 - gain_frac), plain_err - gain_px)
+    assert (res.calibration.profiles is not None) == kept
+    assert res.calibration.profiles is None and abs(refined_err - plain_err) < 0.05
 
 
-def test_the_hsi_box_has_no_profiles(outlined_calibration):
+def test_the_hsi_box_has_no_profiles():
     frames = list(generate_sequence(6, seed=33, subject=2))
     res = calibrate_thresholds([LabelledFrame(str(k), f.image, f.lip_mask, f.outline) for k, f in enumerate(frames)],
                                classifier="hsi-box")
@@ -170,8 +202,12 @@ def test_the_hsi_box_has_no_profiles(outlined_calibration):
 
 def test_a_bad_outline_is_named():
     f = next(iter(generate_sequence(1, seed=34, subject=1)))
-    with pytest.raises(DatasetError, match="f0: its outline"):
+    with pytest.raises(DatasetError, match="f0: its outline must be finite"):
         calibrate_thresholds([LabelledFrame("f0", f.image, f.lip_mask, f.outline[:7])])
+    # Another start or direction would teach the profiles the wrong places: refused, not guessed.
+    for wrong in (np.roll(f.outline, 25, axis=0), f.outline[::-1]):
+        with pytest.raises(DatasetError, match="f0: its outline must start at the left mouth corner"):
+            calibrate_thresholds([LabelledFrame("f0", f.image, f.lip_mask, wrong)])
 
 
 def test_profiles_round_trip_in_the_calibration_file(outlined_calibration, tmp_path):
