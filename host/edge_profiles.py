@@ -19,7 +19,8 @@ place round the mouth, and moves a contour to where the image looks so:
    the mean profile over the frames, and one variance per sample and channel
    pooled over places and frames (a dozen frames cannot give a covariance per
    place).
-2. **Search** (:func:`refine_contour`, each frame, after the column scan). At
+2. **Search** (:func:`fit_contour`, each frame, after the column scan, corner
+   step and shape fit). At
    each place of the frame's contour the profile is sampled at every shift
    ``-search … +search`` along the normal; the shift whose profile is nearest
    the model's (variance-weighted squared distance) wins, refined to a
@@ -36,7 +37,7 @@ A contour moves at most ``search × iterations`` pixels, so a mask that missed
 a lip altogether is not rescued: this refines where the edge lies, it does not
 find a lost lip. Calibration keeps the profiles only where they bring its own
 frames' contours closer to their outlines, each frame scored with profiles
-learnt from the others (:mod:`lipcap.calibration.thresholds`): on the sharp
+learnt from the others, by a margin (:mod:`lipcap.calibration.thresholds`): on the sharp
 synthetic faces the column scan is already within 0.1 px and they are left out.
 
 The extraction searches the ROI crop (all an OAK sends): beyond its border the
@@ -323,7 +324,7 @@ def fit_contour(image: np.ndarray, contour: np.ndarray, profiles: EdgeProfiles) 
     for _ in range(profiles.iterations):
         d, distance = profile_shifts(image, c, profiles)
         misfit = float(np.median(distance))
-        # Places with no edge like the speaker's within reach do not move, nor pull their neighbours.
+        # Places with no edge like the speaker's within reach do not pull their neighbours: they move with them.
         w = (distance <= profiles.gate).astype(np.float64)
         ws = _gaussian_loop(w, profiles.smooth)
         d = np.where(ws > 0.05, _gaussian_loop(d * w, profiles.smooth) / np.maximum(ws, 1e-9), 0.0)
