@@ -253,7 +253,7 @@ def _print_row(a, res, err, row, own_mask_corners):
 
 def _score_frames(frames, anns, labelled, args, view_size):
     """Leave-one-out scores of annotated frames (each calibrated on the rest of its placement):
-    (rows, held-out tiles, corner tiles, comparison tiles), one row per annotation."""
+    (rows, held-out tiles, corner tiles, comparison tiles, edge-profile tiles), one row per annotation."""
     rows, tiles, corner_tiles, compare, profile_tiles = [], [], [], [], []
     mask_corners, no_profiles = [], []
     held = _held_out(frames, anns, labelled, args.margin, args.classifier, mask_corners, args.follow_roi,
