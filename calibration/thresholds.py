@@ -331,8 +331,9 @@ def _choose_profiles(calib: LipCalibration, crops, outlines):
     the others, they bring the contours closer to the outlines; (profiles or None, (mean error
     without, with) px or None when fewer than 3 frames have lips and an outline)."""
     pairs = []
+    lut = ProbabilityLUT(calib.classifier)  # built (or found) once, not per frame
     for crop, o in zip(crops, outlines):
-        res = extract_contour(crop, calib, roi_applied=True, profiles=None)
+        res = extract_contour(crop, calib, roi_applied=True, masker=lut, profiles=None)
         if o is not None and res.found:
             pairs.append((crop, o, res.contour - (calib.roi.x, calib.roi.y)))
     if len(pairs) < 3:
