@@ -19,7 +19,7 @@ from lipcap.host.roi_follow import RoiFollower
 from lipcap.outputs import atomic_dir
 from lipcap.overlay import draw_contour, overlay
 
-from .annotations import annotator_spread
+from .annotations import Annotation, annotator_spread
 from .footage import (ANNOTATIONS, RIG_VIEW, STILL_ANNOTATIONS, by_placement, fetch_clip, fetch_stills,
                       labelled_frames, load_annotations, read_stills, read_video, rig_views)
 
@@ -335,11 +335,17 @@ def _truth_figures(a) -> dict:
     expected score)."""
     outs = [o for o, _ in a.by.values()]
     if len(outs) < 2:
-        return {"annotator_worst_point_pct_of_width": None, "annotator_vs_consensus_pct_of_width": None}
+        return {"annotator_worst_point_pct_of_width": None, "annotator_vs_consensus_pct_of_width": None,
+                "annotator_mask_iou_vs_consensus": None}
     worst = max(float(point_to_polyline_distance(p, q).max()) for p in outs for q in outs if p is not q)
     alone = float(np.mean([contour_error(o, a.outer) for o in outs]))
+    # The own-mask IoU's floor: each person's mask against the consensus mask (any canvas holding all).
+    shape = tuple(int(np.ceil(max(o[:, k].max() for o in outs + [a.outer]))) + 2 for k in (1, 0))
+    truth = a.mask(shape)
+    ious = [mask_iou(Annotation(a.frame, o, i).mask(shape), truth) for o, i in a.by.values()]
     return {"annotator_worst_point_pct_of_width": 100 * worst / a.width,
-            "annotator_vs_consensus_pct_of_width": 100 * alone / a.width}
+            "annotator_vs_consensus_pct_of_width": 100 * alone / a.width,
+            "annotator_mask_iou_vs_consensus": float(np.mean(ious))}
 
 
 def _mean_of(rows, key):
@@ -374,7 +380,9 @@ def _placement_summary(rows) -> dict:
             "annotator_spread_mean": _mean_of(mine, "annotator_spread_pct_of_width"),
             "annotator_worst_point": max((r["annotator_worst_point_pct_of_width"] for r in mine
                                           if r["annotator_worst_point_pct_of_width"] is not None), default=None),
-            "annotator_vs_consensus_mean": _mean_of(mine, "annotator_vs_consensus_pct_of_width")}
+            "annotator_vs_consensus_mean": _mean_of(mine, "annotator_vs_consensus_pct_of_width"),
+            "annotator_mask_iou_min": min((r["annotator_mask_iou_vs_consensus"] for r in mine
+                                           if r["annotator_mask_iou_vs_consensus"] is not None), default=None)}
     return per_placement
 
 
@@ -398,7 +406,7 @@ def _print_placements(per_placement) -> None:
               + ("" if p["annotator_spread_mean"] is None else
                  f"; annotators {p['annotator_spread_mean']:.2f} % apart (mean, worst point "
                  f"{p['annotator_worst_point']:.1f} %), each alone {p['annotator_vs_consensus_mean']:.2f} % "
-                 "from their consensus"))
+                 f"from their consensus, their masks IoU >= {p['annotator_mask_iou_min']:.2f} with it"))
 
 
 def _set_summary(rows) -> dict:
