@@ -13,6 +13,7 @@ from lipcap.outputs import atomic_dir, atomic_file
 
 from .auto_masks import auto_labelled, evenly_spaced
 from .dataset import load_labelled, write_mask
+from .outlines import load_outlined
 from .thresholds import calibrate_thresholds
 
 
@@ -54,9 +55,12 @@ def main_thresholds(args: argparse.Namespace) -> int:
     confidence = None
     if args.auto:
         frames, confidence = _auto_frames(args)
+    elif args.outlines:
+        frames = load_outlined(args.frames, args.outlines)
     else:
         frames = load_labelled(args.frames, args.masks)
-    print(f"calibrating on {len(frames)} {'automatically ' if args.auto else ''}labelled frames …", file=sys.stderr)
+    how = "automatically labelled" if args.auto else "outlined" if args.outlines else "labelled"
+    print(f"calibrating on {len(frames)} {how} frames …", file=sys.stderr)
     result = calibrate_thresholds(frames, margin=args.margin, source=str(args.frames),
                                   classifier=args.classifier)
     calib = result.calibration
@@ -83,7 +87,8 @@ def main_thresholds(args: argparse.Namespace) -> int:
 
         with atomic_file(args.report) as tmp:
             calibration_sheet(frames, calib, result.per_frame_iou, tmp,
-                              mask_label="automatic mask" if args.auto else "hand-made mask",
+                              mask_label="automatic mask" if args.auto else
+                              "clicked outline" if args.outlines else "hand-made mask",
                               confidence=confidence)
         print(f"wrote {args.report}", file=sys.stderr)
     return 0

@@ -21,7 +21,6 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from lipcap.errors import FileFormatError, InputArrayError
@@ -51,13 +50,12 @@ class Annotation:
     def mask(self, shape: tuple[int, int]) -> np.ndarray:
         """Lip pixels (inside ``outer``, outside ``inner``) as a bool (H, W) mask.
 
-        Pixel centres at integers; polygon vertices are placed to 1/8 px.
+        Pixel centres at integers; a pixel is lip when its centre lies inside (:func:`polygon_mask`).
         """
-        m = np.zeros(shape, np.uint8)
-        cv2.fillPoly(m, [np.round(self.outer * 8).astype(np.int32)], 1, cv2.LINE_8, shift=3)
+        m = polygon_mask(shape, self.outer)
         if self.inner is not None:
-            cv2.fillPoly(m, [np.round(self.inner * 8).astype(np.int32)], 0, cv2.LINE_8, shift=3)
-        return m.astype(bool)
+            m &= ~polygon_mask(shape, self.inner)
+        return m
 
     @property
     def width(self) -> float:
@@ -70,6 +68,36 @@ class Annotation:
         move = (lambda a: None if a is None else a - d)
         return Annotation(self.frame, self.outer - d, move(self.inner), self.placement,
                           {k: (o - d, move(i)) for k, (o, i) in self.by.items()})
+
+
+def polygon_mask(shape: tuple[int, int], polygon: np.ndarray) -> np.ndarray:
+    """The pixels of an (H, W) image whose centres lie inside a closed polygon or on its edge,
+    as bool (H, W).
+
+    ``polygon`` is (M, 2) ``(x, y)`` with pixel centres at integers; even-odd rule.
+    (``cv2.fillPoly`` also fills every pixel an edge passes through: about half a pixel too much
+    all round, which on a 4-6 px lip band round the teeth is a tenth of its area.)
+    """
+    p = np.asarray(polygon, np.float64)
+    h, w = shape
+    m = np.zeros((h, w), bool)
+    x0, x1 = max(int(np.ceil(p[:, 0].min())), 0), min(int(np.floor(p[:, 0].max())), w - 1)
+    y0, y1 = max(int(np.ceil(p[:, 1].min())), 0), min(int(np.floor(p[:, 1].max())), h - 1)
+    if x1 < x0 or y1 < y0:
+        return m
+    ys = np.arange(y0, y1 + 1, dtype=np.float64)[:, None, None]  # (rows, 1, 1)
+    xs = np.arange(x0, x1 + 1, dtype=np.float64)[None, None, :]  # (1, 1, columns)
+    a, b = p, np.roll(p, -1, axis=0)
+    ax, ay, bx, by = (v[None, :, None] for v in (a[:, 0], a[:, 1], b[:, 0], b[:, 1]))  # (1, edges, 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xc = ax + (ys - ay) * (bx - ax) / (by - ay)  # where each edge meets the row's centre line
+    crosses = (ay <= ys) != (by <= ys)  # half-open, so a vertex on the line counts once
+    inside = (crosses & (xc > xs)).sum(axis=1) % 2 == 1
+    spans = (np.minimum(ay, by) <= ys) & (ys <= np.maximum(ay, by))
+    flat = (ay == by) & (np.minimum(ax, bx) <= xs) & (xs <= np.maximum(ax, bx))
+    on_edge = (spans & ((ay != by) & (np.abs(xc - xs) < 1e-9) | flat)).any(axis=1)
+    m[y0 : y1 + 1, x0 : x1 + 1] = inside | on_edge
+    return m
 
 
 def _corner(p: np.ndarray, extreme: float) -> tuple[np.ndarray, int]:

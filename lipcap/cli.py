@@ -110,16 +110,20 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
     csub = p.add_subparsers(dest="calib_cmd", metavar="STEP", required=True)
     t = csub.add_parser(
         "thresholds",
-        help="HSI thresholds, area threshold and ROI from lip masks (painted, or found with --auto)",
+        help="HSI thresholds, area threshold and ROI from lip masks (painted, clicked outlines, or found with --auto)",
         description="Choose HSI thresholds, an area threshold and an ROI that best reproduce "
         "lip masks; print the IoU per frame; write a versioned calibration JSON. The masks are "
-        "hand-made (--masks) or found automatically (--auto: the frame border is skin, the lips "
-        "near the middle; see calibration/auto_masks.py).",
+        "hand-made (--masks), clicked as outlines in labelme (--outlines) or found automatically "
+        "(--auto: the frame border is skin, the lips near the middle; see calibration/auto_masks.py).",
     )
     t.add_argument("frames", type=InputPath, help="folder of images")
     how = t.add_mutually_exclusive_group(required=True)
     how.add_argument("--masks", type=InputPath,
                      help="folder of binary PNG masks with the frames' file stems (white = lip)")
+    how.add_argument("--outlines", type=InputPath,
+                     help="folder of labelme JSON files with the frames' file stems: the outer lip outline "
+                     "clicked as a polygon labelled 'lips' (and the mouth opening as 'mouth'); finer "
+                     "than painted masks (see calibration/outlines.py)")
     how.add_argument("--auto", action="store_true",
                      help="find the lip masks automatically (no painting); refuses when no "
                      "lip-coloured region unlike the skin exists")

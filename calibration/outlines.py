@@ -1,0 +1,145 @@
+"""Calibration frames from lip outlines clicked in labelme, instead of painted masks.
+
+`labelme <https://github.com/wkentaro/labelme>`_ (an open polygon annotation tool, not a
+dependency of lipcap) saves one JSON file per image, beside it by default, with the image's file
+stem. lipcap reads from it one polygon labelled ``lips`` (or ``outer``): the outer lip outline,
+clicked round the lips' outer edge; and, where the lips are apart, one labelled ``mouth`` (or
+``inner``): the opening (teeth, tongue and cavity are not lip). Any other label is refused, so a
+typo does not silently drop an outline.
+
+An outline gives calibration more than its rasterised mask: the edge profiles
+(:mod:`lipcap.host.edge_profiles`) learn from the outline itself, to sub-pixel, where a mask's
+outline is cut to whole pixels and loses thin corners.
+
+Coordinates: labelme puts pixel (0, 0)'s top-left corner at (0, 0), so its centre at (0.5, 0.5);
+lipcap puts pixel centres at integers (``x`` = column, ``y`` = row), so 0.5 is subtracted.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from lipcap.errors import DatasetError, InputArrayError
+from lipcap.hil_sim.annotations import Annotation, mean_outline
+from lipcap.host.frame_source import list_images, read_image
+
+from .thresholds import LabelledFrame
+
+OUTER_LABELS = ("lips", "outer")
+INNER_LABELS = ("mouth", "inner")
+MIN_POINTS = 6  # fewer clicks cannot follow a lip round its corners
+OUTLINE_POINTS = 200  # the outline handed to calibration: 100 per lip, by arc length
+_OFF_IMAGE_PX = 2.0  # clicks this far past the image's border are a mistake, not a steady hand
+
+
+def read_labelme(path: str | os.PathLike, image_size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray | None]:
+    """The outer lip outline and the mouth opening of one labelme file.
+
+    Parameters
+    ----------
+    path : path-like
+        A labelme JSON file.
+    image_size : (width, height)
+        The frame's size, pixels: the file must have been drawn on an image of this size.
+
+    Returns
+    -------
+    outer : ndarray, shape (M, 2)
+        ``(x, y)`` with pixel centres at integers, as clicked (any start and direction).
+    inner : ndarray, shape (K, 2), or None
+        The mouth opening, where one was drawn.
+
+    Raises
+    ------
+    DatasetError
+        Naming the file and the problem: not labelme JSON, no or two outer outlines, an unknown
+        label, a shape that is not a polygon, too few points, points off the image or an image
+        size other than the frame's.
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DatasetError(f"{path}: not a readable labelme JSON file ({exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("shapes"), list):
+        raise DatasetError(f"{path}: not a labelme file (no list of 'shapes')")
+    w, h = image_size
+    drawn = (data.get("imageWidth"), data.get("imageHeight"))
+    if drawn != (None, None) and drawn != (w, h):
+        raise DatasetError(f"{path}: drawn on a {drawn[0]}x{drawn[1]} image, its frame is {w}x{h}")
+    found: dict[str, list[np.ndarray]] = {"outer": [], "inner": []}
+    for k, shape in enumerate(data["shapes"]):
+        where = f"{path}: shape {k}"
+        if not isinstance(shape, dict):
+            raise DatasetError(f"{where} is not an object")
+        label = str(shape.get("label", "")).strip().lower()
+        kind = "outer" if label in OUTER_LABELS else "inner" if label in INNER_LABELS else None
+        if kind is None:
+            raise DatasetError(f"{where} is labelled {shape.get('label')!r}; label the outer lip outline "
+                               f"{' or '.join(OUTER_LABELS)!s} and the mouth opening {' or '.join(INNER_LABELS)}")
+        if shape.get("shape_type", "polygon") != "polygon":
+            raise DatasetError(f"{where} ({label}) is a {shape.get('shape_type')!r}; draw it as a polygon")
+        try:
+            pts = np.asarray(shape.get("points"), np.float64)
+        except (TypeError, ValueError):
+            raise DatasetError(f"{where} ({label}): points are not a list of [x, y] pairs") from None
+        if pts.ndim != 2 or pts.shape[1] != 2 or not np.isfinite(pts).all():
+            raise DatasetError(f"{where} ({label}): points are not a list of finite [x, y] pairs")
+        if pts.shape[0] < MIN_POINTS:
+            raise DatasetError(f"{where} ({label}) has {pts.shape[0]} points; click at least {MIN_POINTS} "
+                               "round the lips, more where they curve")
+        pts = pts - 0.5  # labelme's pixel corners → lipcap's pixel centres
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        if (lo < -0.5 - _OFF_IMAGE_PX).any() or hi[0] > w - 0.5 + _OFF_IMAGE_PX or hi[1] > h - 0.5 + _OFF_IMAGE_PX:
+            raise DatasetError(f"{where} ({label}) reaches off the {w}x{h} image")
+        found[kind].append(pts)
+    if len(found["outer"]) != 1 or len(found["inner"]) > 1:
+        raise DatasetError(f"{path}: need one outer lip outline (labelled {' or '.join(OUTER_LABELS)}) and at most "
+                           f"one mouth opening; found {len(found['outer'])} and {len(found['inner'])}")
+    return found["outer"][0], (found["inner"][0] if found["inner"] else None)
+
+
+def load_outlined(frames_dir: str | os.PathLike, outlines_dir: str | os.PathLike) -> list[LabelledFrame]:
+    """Frames and their clicked outlines (labelme files matched by file stem), sorted by frame name.
+
+    Each frame's mask is its outline's inside less the mouth opening (pixel centres inside, as
+    :meth:`lipcap.hil_sim.annotations.Annotation.mask`); its outline, resampled to
+    ``OUTLINE_POINTS`` from the left corner along the upper lip, goes to calibration too.
+
+    Raises
+    ------
+    DatasetError
+        Naming the file: a frame without an outline file, an outline file without a frame, a file
+        :func:`read_labelme` refuses, or an outline with no lip pixels inside.
+    """
+    frames = list_images(frames_dir)
+    outlines_dir = Path(outlines_dir)
+    if not outlines_dir.is_dir():
+        raise DatasetError(f"{outlines_dir}: outlines folder not found")
+    files = {p.stem: p for p in outlines_dir.iterdir() if p.suffix.lower() == ".json"}
+    missing = [p.name for p in frames if p.stem not in files]
+    if missing:
+        raise DatasetError(f"no outline in {outlines_dir} for frame(s): {', '.join(missing[:10])}"
+                           + (" …" if len(missing) > 10 else "")
+                           + " (labelme JSON files with the frame's file stem)")
+    stems = {p.stem for p in frames}
+    orphans = sorted(s for s in files if s not in stems)
+    if orphans:
+        raise DatasetError(f"outline file(s) without a frame in {frames_dir}: "
+                           + ", ".join(f"{s}.json" for s in orphans[:10]))
+    out = []
+    for p in frames:
+        image = read_image(p)
+        outer, inner = read_labelme(files[p.stem], (image.shape[1], image.shape[0]))
+        mask = Annotation(0, outer, inner).mask(image.shape[:2])
+        if not mask.any():
+            raise DatasetError(f"{files[p.stem]}: no pixel lies inside the lip outline (outside the opening)")
+        try:
+            outline = mean_outline([outer], OUTLINE_POINTS)
+        except InputArrayError as exc:
+            raise DatasetError(f"{files[p.stem]}: {exc}") from None
+        out.append(LabelledFrame(p.name, image, mask, outline))
+    return out
