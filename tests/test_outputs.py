@@ -16,7 +16,7 @@ from lipcap.errors import LipcapError
 from lipcap.outputs import PATH_TYPES, InputPath, LogFile, OutputDir, OutputFile, atomic_dir, atomic_file
 
 # Option names that always name a file or folder (inputs or outputs).
-PATH_OPTIONS = {"out", "report", "json", "log", "stats", "screenshot", "calib", "model", "mapping", "masks",
+PATH_OPTIONS = {"out", "report", "json", "log", "stats", "screenshot", "calib", "model", "mapping", "masks", "outlines",
                 "character", "lip_model", "config", "models", "input", "frames", "recording"}
 
 
@@ -98,6 +98,20 @@ def _argv(cmd, parser, tmp: Path):
     return argv, paths
 
 
+def _give_input(argv, paths, parser, action, value):
+    """Add an optional input to the command line; one it excludes (same mutually exclusive group,
+    e.g. --masks for --outlines) is taken out first."""
+    for group in parser._mutually_exclusive_groups:
+        if action in group._group_actions:
+            for other in group._group_actions:
+                if other is not action and other.dest in paths:
+                    opt, _ = paths.pop(other.dest)
+                    i = argv.index(opt)
+                    del argv[i : i + 2]
+    argv += [action.option_strings[-1], str(value)]
+    paths[action.dest] = (action.option_strings[-1], str(value))
+
+
 def _replace(argv, opt, value, new):
     out = list(argv)
     if opt is None:
@@ -128,12 +142,10 @@ def test_an_output_that_is_an_input_is_refused_before_any_work(cmd, parser, out_
     argv, paths = _argv(cmd, parser, tmp_path)
     inp = next(a for a in parser._actions if a.dest == in_dest)
     out = next(a for a in parser._actions if a.dest == out_dest)
-    in_opt = inp.option_strings[-1] if inp.option_strings else None
     if in_dest not in paths:  # an optional input: give it
         value = tmp_path / f"in_{in_dest}"
         value.write_bytes(b"optional input")
-        argv += [in_opt, str(value)]
-        paths[in_dest] = (in_opt, str(value))
+        _give_input(argv, paths, parser, inp, value)
     target = paths[in_dest][1]
     out_opt = out.option_strings[-1] if out.option_strings else None
     argv = _replace(argv, out_opt, paths.get(out_dest, (None, None))[1], target) if out_dest in paths \
@@ -277,6 +289,9 @@ def test_unusable_inputs_give_one_line_and_no_traceback(cmd, parser, kind, tmp_p
         if action.dest in paths:
             path = Path(paths[action.dest][1])
             path.unlink()
+        elif any(action in g._group_actions and any(o.dest in paths for o in g._group_actions)
+                 for g in parser._mutually_exclusive_groups):
+            continue  # excluded by an input already given (--outlines by --masks)
         else:  # an optional input: give it too
             path = tmp_path / f"in_{action.dest}"
             path.unlink(missing_ok=True)
