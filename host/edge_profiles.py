@@ -332,5 +332,7 @@ def fit_contour(image: np.ndarray, contour: np.ndarray, profiles: EdgeProfiles) 
         moved = c + d[:, None] * outward_normals(c)
         if not np.isfinite(moved).all():
             return ProfileFit(c, math.inf)
-        c = resample_halves(moved, n)
+        # Near a corner the normals of the two lips turn fast: shifts along them can curl the
+        # contour over itself, which no lip does (seen from the front each lip runs left to right).
+        c = resample_halves(kernels.monotone_halves(moved), n)
     return ProfileFit(c, misfit)

@@ -566,6 +566,54 @@ def profile_search(samples, mean, inv_var, search):
     return shift, distance
 
 
+@compiled
+def _isotonic(v, lo, hi, out):
+    """Least-squares non-decreasing fit of ``v`` (pool adjacent violators), clipped to [lo, hi],
+    into ``out``."""
+    n = v.size
+    level = np.empty(n)
+    weight = np.empty(n)
+    count = np.empty(n, np.int64)
+    k = -1
+    for i in range(n):
+        k += 1
+        level[k] = v[i]
+        weight[k] = 1.0
+        count[k] = 1
+        while k > 0 and level[k - 1] > level[k]:
+            w = weight[k - 1] + weight[k]
+            level[k - 1] = (level[k - 1] * weight[k - 1] + level[k] * weight[k]) / w
+            weight[k - 1] = w
+            count[k - 1] += count[k]
+            k -= 1
+    i = 0
+    for b in range(k + 1):
+        for _ in range(count[b]):
+            out[i] = min(max(level[b], lo), hi)
+            i += 1
+
+
+@compiled
+def monotone_halves(c):
+    """A contour (N, 2) in the outer contour's order (point 0 the left corner, N/2 the right) whose
+    two lips each run left to right without turning back: each lip's inner points' ``x`` replaced
+    by its least-squares non-decreasing fit (from the left corner), kept between the corners'
+    ``x``; ``y`` untouched. A curl (the contour crossing itself) becomes a steep stretch."""
+    n = c.shape[0]
+    h = n // 2
+    out = c.copy()
+    lo, hi = c[0, 0], c[h, 0]
+    if not lo < hi:
+        return out
+    up = np.empty(h - 1)
+    _isotonic(np.ascontiguousarray(c[1:h, 0]), lo, hi, up)
+    out[1:h, 0] = up
+    low = np.empty(n - h - 1)
+    _isotonic(np.ascontiguousarray(c[h + 1:, 0][::-1]), lo, hi, low)
+    out[h + 1:, 0] = low[::-1]
+    return out
+
+
 def warm_up() -> None:
     """Load (the first time on a machine: compile, seconds) every kernel for the array kinds the
     chain hands them — contiguous and strided views, 8-bit and float planes — once per process,
@@ -604,4 +652,5 @@ def warm_up() -> None:
         normal_samples(img, loop, loop_normals(loop), -2, 5)
     profile_search(np.zeros((4, 7, 3), np.float32), np.zeros((4, 3, 3), np.float32),
                    np.ones((3, 3), np.float32), 2)
+    monotone_halves(loop)
     _warm = True

@@ -11,6 +11,7 @@ from lipcap.hil_sim.synth import generate_sequence
 from lipcap.host.calib import LipCalibration
 from lipcap.host.edge_profiles import (EdgeProfiles, fit_profiles, outward_normals, refine_contour,
                                        resample_halves)
+from lipcap.host import kernels
 from lipcap.host.extract import Extractor
 from lipcap.host.metrics import contour_error, point_to_polyline_distance
 
@@ -62,6 +63,23 @@ def test_halves_keep_their_corners():
     r = resample_halves(c, 50)
     assert r.shape == (50, 2)
     assert np.allclose(r[0], c[0]) and np.allclose(r[25], c[100])
+
+
+def test_a_curl_at_a_corner_is_straightened():
+    """Shifts along a corner's fast-turning normals can curl the contour over itself; each lip is
+    made to run left to right again, between the corners, with its rows untouched."""
+    c = _ellipse(70, 45, 40, 14)
+    assert np.array_equal(kernels.monotone_halves(c), c)  # a lip that runs left to right is left alone
+    curled = c.copy()
+    curled[2:7, 0] = c[0, 0] - np.array([1.0, 4.0, 6.0, 4.0, 1.0])  # the upper lip turns back past the corner
+    curled[150:153, 0] = curled[147, 0] + 3.0  # and the lower lip turns back on itself
+    out = kernels.monotone_halves(curled)
+    assert (np.diff(curled[:101, 0]) < 0).any() and (np.diff(curled[100:, 0]) > 0).any()
+    # Both lips from the left corner to the right: x never decreases.
+    assert (np.diff(np.r_[out[0, 0], out[1:100, 0], out[100, 0]]) >= -1e-12).all()
+    assert (np.diff(np.r_[out[0, 0], out[199:100:-1, 0], out[100, 0]]) >= -1e-12).all()
+    assert np.array_equal(out[:, 1], curled[:, 1]) and np.array_equal(out[[0, 100]], c[[0, 100]])
+    assert np.array_equal(out[20:140, 0], c[20:140, 0])  # far from the curls nothing moves
 
 
 def test_a_contour_on_the_colour_edge_moves_to_where_the_outline_is_drawn(trained):
