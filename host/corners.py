@@ -49,6 +49,9 @@ MIN_DEPTH = 20.0
 #: it (cvRound(8σ + 1) | 1 taps).
 LUMA_SIGMA = 0.8
 LUMA_BLUR_RADIUS = (int(round(LUMA_SIGMA * 8 + 1)) | 1) // 2
+# A valley ending inside the mask whose end point lies further than this (px) above or below the
+# valley's row: the mask's last columns hold one lip, not lips joined beyond (:func:`_joined_beyond`).
+JOIN_OFFSET = 2.5
 # Taper of the edges onto the corner: offset from the corner row ∝ (distance to corner)^p.
 # 1 is a straight line; lips round off towards the corner, a little fuller than straight.
 TAPER_POWER = 0.7
@@ -257,6 +260,12 @@ def find_corners(image: np.ndarray, edges: LipEdges) -> tuple[Corner | None, Cor
     return out[0], out[1]
 
 
+def _joined_beyond(end: np.ndarray, corner: Corner) -> bool:
+    """Whether the mask's end point lies on the valley's row at its end (within ``JOIN_OFFSET``
+    px), as where lips join beyond the valley's end; off it, the mask's last columns hold one lip."""
+    return abs(float(end[1]) - corner.y) <= JOIN_OFFSET
+
+
 def corner_step(image: np.ndarray, mask: np.ndarray, edges: LipEdges) -> LipEdges:
     """:class:`LipEdges` with each mouth corner moved to the end of the valley between the lips.
 
@@ -284,8 +293,10 @@ def corner_step(image: np.ndarray, mask: np.ndarray, edges: LipEdges) -> LipEdge
     for side, corner in ((-1, left), (1, right)):
         end = edges.left if side < 0 else edges.right
         # A valley that ends inside the mask is the mouth opening of lips that join beyond it
-        # (the commissure): the mask's corner, in lip pixels, is the better one there.
-        if corner is None or (corner.x - end[0]) * side < 0:
+        # (the commissure): the mask's corner, in lip pixels, is the better one there — unless
+        # the mask's columns beyond the valley's end hold one lip only, above or below it (an
+        # open mouth whose other lip's corner band the mask missed: a vertical drop to the end).
+        if corner is None or ((corner.x - end[0]) * side < 0 and _joined_beyond(end, corner)):
             continue
         x, top, bottom = _retaper(edges.x, edges.top, edges.bottom, corner.columns, corner.rows,
                                   corner.x, corner.y, side, TAPER_POWER)

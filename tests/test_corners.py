@@ -157,3 +157,20 @@ def test_extraction_hook_gets_roi_edges_and_its_result_is_used():
     assert crop_shape[:2] == mask_shape == (roi.h, roi.w)
     assert np.allclose(right + (roi.x, roi.y), plain.contour[100], atol=1e-9)  # ROI coordinates in
     assert np.allclose(hooked.contour[100], plain.contour[100] + (3.0, 0.0), atol=1e-9)  # point N/2
+
+
+def test_a_valley_ending_inside_the_mask_of_one_lip_takes_the_corner():
+    # An open mouth whose mask reaches the lower lip's end, beyond the valley's end, but misses the
+    # upper lip's shaded end (py-feat smile frames 288 and 312): the mask's last columns hold the
+    # lower lip only, its end point well below the valley's row. That is no commissure: the
+    # valley's end is the corner, the vertical drop to the lower lip goes.
+    img, lips, dark = _picture(crease_x=(X0 + 4, X1 - 4), open_mouth=3.0)
+    mask = _short_mask(lips, dark, 0)
+    mask[: int(YC) + 4, int(X1 - 14) :] = False  # and the lower lip's thin band along the cavity
+    edges = lip_edges(img, mask)
+    assert edges.right[0] > X1 - 3 and edges.right[1] > YC + 2.5  # ends beyond the valley, on the lower lip
+    out = corner_step(img, mask, edges)
+    assert abs(out.right[0] - (X1 - 4)) <= 2.0 and abs(out.right[1] - YC) <= 1.0
+    near = out.x > X1 - 14
+    assert near.any() and np.all(out.top[near] < out.right[1]) and np.all(out.bottom[near] > out.right[1])
+    assert np.allclose(out.left, edges.left)  # the left end, lips joined beyond the valley, keeps its corner
