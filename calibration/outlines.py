@@ -7,9 +7,9 @@ clicked round the lips' outer edge; and, where the lips are apart, one labelled 
 ``inner``): the opening (teeth, tongue and cavity are not lip). Any other label is refused, so a
 typo does not silently drop an outline.
 
-An outline gives calibration more than its rasterised mask: the edge profiles
-(:mod:`lipcap.host.edge_profiles`) learn from the outline itself, to sub-pixel, where a mask's
-outline is cut to whole pixels and loses thin corners.
+Clicking is quicker than painting a mask; the outline itself also goes to calibration, for the
+edge profiles (:mod:`lipcap.host.edge_profiles`) to learn from (on the real footage that scores
+the same as learning from its mask's outline: README, "Clicked outlines").
 
 Coordinates: labelme puts pixel (0, 0)'s top-left corner at (0, 0), so its centre at (0.5, 0.5);
 lipcap puts pixel centres at integers (``x`` = column, ``y`` = row), so 0.5 is subtracted.

@@ -122,8 +122,8 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
                      help="folder of binary PNG masks with the frames' file stems (white = lip)")
     how.add_argument("--outlines", type=InputPath,
                      help="folder of labelme JSON files with the frames' file stems: the outer lip outline "
-                     "clicked as a polygon labelled 'lips' (and the mouth opening as 'mouth'); finer "
-                     "than painted masks (see calibration/outlines.py)")
+                     "clicked as a polygon labelled 'lips' (and the mouth opening as 'mouth'); quicker "
+                     "than painting masks (see calibration/outlines.py)")
     how.add_argument("--auto", action="store_true",
                      help="find the lip masks automatically (no painting); refuses when no "
                      "lip-coloured region unlike the skin exists")
