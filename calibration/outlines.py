@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from lipcap.errors import DatasetError, InputArrayError
-from lipcap.hil_sim.annotations import Annotation, mean_outline
+from lipcap.hil_sim.annotations import Annotation, mean_outline, polygon_mask
 from lipcap.host.frame_source import list_images, read_image
 
 from .thresholds import LabelledFrame
@@ -61,15 +61,19 @@ def read_labelme(path: str | os.PathLike, image_size: tuple[int, int]) -> tuple[
     """
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        data = json.loads(path.read_bytes())  # bytes: UTF-8/16/32, a BOM too, whatever the locale
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise DatasetError(f"{path}: not a readable labelme JSON file ({exc})") from None
     if not isinstance(data, dict) or not isinstance(data.get("shapes"), list):
         raise DatasetError(f"{path}: not a labelme file (no list of 'shapes')")
     w, h = image_size
     drawn = (data.get("imageWidth"), data.get("imageHeight"))
-    if drawn != (None, None) and drawn != (w, h):
-        raise DatasetError(f"{path}: drawn on a {drawn[0]}x{drawn[1]} image, its frame is {w}x{h}")
+    if drawn != (None, None):
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in drawn):
+            raise DatasetError(f"{path}: imageWidth and imageHeight must both be whole numbers, got "
+                               f"{drawn[0]!r} and {drawn[1]!r}")
+        if drawn != (w, h):
+            raise DatasetError(f"{path}: drawn on a {drawn[0]}x{drawn[1]} image, its frame is {w}x{h}")
     found: dict[str, list[np.ndarray]] = {"outer": [], "inner": []}
     for k, shape in enumerate(data["shapes"]):
         where = f"{path}: shape {k}"
@@ -82,24 +86,61 @@ def read_labelme(path: str | os.PathLike, image_size: tuple[int, int]) -> tuple[
                                f"{' or '.join(OUTER_LABELS)!s} and the mouth opening {' or '.join(INNER_LABELS)}")
         if shape.get("shape_type", "polygon") != "polygon":
             raise DatasetError(f"{where} ({label}) is a {shape.get('shape_type')!r}; draw it as a polygon")
-        try:
-            pts = np.asarray(shape.get("points"), np.float64)
-        except (TypeError, ValueError):
-            raise DatasetError(f"{where} ({label}): points are not a list of [x, y] pairs") from None
-        if pts.ndim != 2 or pts.shape[1] != 2 or not np.isfinite(pts).all():
-            raise DatasetError(f"{where} ({label}): points are not a list of finite [x, y] pairs")
-        if pts.shape[0] < MIN_POINTS:
-            raise DatasetError(f"{where} ({label}) has {pts.shape[0]} points; click at least {MIN_POINTS} "
-                               "round the lips, more where they curve")
-        pts = pts - 0.5  # labelme's pixel corners → lipcap's pixel centres
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        if (lo < -0.5 - _OFF_IMAGE_PX).any() or hi[0] > w - 0.5 + _OFF_IMAGE_PX or hi[1] > h - 0.5 + _OFF_IMAGE_PX:
-            raise DatasetError(f"{where} ({label}) reaches off the {w}x{h} image")
-        found[kind].append(pts)
+        found[kind].append(_polygon(shape.get("points"), f"{where} ({label})", kind, (w, h)))
     if len(found["outer"]) != 1 or len(found["inner"]) > 1:
         raise DatasetError(f"{path}: need one outer lip outline (labelled {' or '.join(OUTER_LABELS)}) and at most "
                            f"one mouth opening; found {len(found['outer'])} and {len(found['inner'])}")
     return found["outer"][0], (found["inner"][0] if found["inner"] else None)
+
+
+def _polygon(points, where: str, kind: str, size: tuple[int, int]) -> np.ndarray:
+    """One shape's clicks as lipcap's (M, 2) pixel-centre coordinates, or a DatasetError saying
+    what is wrong with them."""
+    if not (isinstance(points, list) and all(isinstance(q, list) and len(q) == 2 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in q) for q in points)):
+        raise DatasetError(f"{where}: points are not a list of [x, y] number pairs")
+    try:
+        pts = np.asarray(points, np.float64).reshape(-1, 2)
+    except OverflowError:
+        pts = np.full((1, 2), np.inf)
+    if not np.isfinite(pts).all():
+        raise DatasetError(f"{where}: points are not a list of finite [x, y] pairs")
+    need = MIN_POINTS if kind == "outer" else 3
+    if pts.shape[0] < need:
+        raise DatasetError(f"{where} has {pts.shape[0]} points; click at least {need} "
+                           + ("round the lips, more where they curve" if kind == "outer" else "round the opening"))
+    pts = pts - 0.5  # labelme's pixel corners → lipcap's pixel centres
+    w, h = size
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    if (lo < -0.5 - _OFF_IMAGE_PX).any() or hi[0] > w - 0.5 + _OFF_IMAGE_PX or hi[1] > h - 0.5 + _OFF_IMAGE_PX:
+        raise DatasetError(f"{where} reaches off the {w}x{h} image")
+    if _crosses_itself(pts):
+        raise DatasetError(f"{where} crosses itself: click the points in order round the "
+                           + ("lips" if kind == "outer" else "opening"))
+    x, y = pts[:, 0], pts[:, 1]
+    if abs(0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))) < 1.0:
+        raise DatasetError(f"{where} encloses no area (its points lie on one line)")
+    return pts
+
+
+def _crosses_itself(p: np.ndarray) -> bool:
+    """Whether two non-adjacent edges of the closed polygon ``p`` (M, 2) intersect."""
+    a, b = p, np.roll(p, -1, axis=0)
+    d = b - a
+    m = p.shape[0]
+    for i in range(m - 2):
+        j = np.arange(i + 2, m if i > 0 else m - 1)  # edge m-1 touches edge 0
+        if j.size == 0:
+            continue
+        r, s = d[i], d[j]
+        denom = r[0] * s[:, 1] - r[1] * s[:, 0]
+        q = a[j] - a[i]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (q[:, 0] * s[:, 1] - q[:, 1] * s[:, 0]) / denom
+            u = (q[:, 0] * r[1] - q[:, 1] * r[0]) / denom
+        if np.any((denom != 0) & (t > 0) & (t < 1) & (u > 0) & (u < 1)):
+            return True
+    return False
 
 
 def load_outlined(frames_dir: str | os.PathLike, outlines_dir: str | os.PathLike) -> list[LabelledFrame]:
@@ -129,12 +170,15 @@ def load_outlined(frames_dir: str | os.PathLike, outlines_dir: str | os.PathLike
     orphans = sorted(s for s in files if s not in stems)
     if orphans:
         raise DatasetError(f"outline file(s) without a frame in {frames_dir}: "
-                           + ", ".join(f"{s}.json" for s in orphans[:10]))
+                           + ", ".join(f"{s}.json" for s in orphans[:10]) + (" …" if len(orphans) > 10 else "")
+                           + " (every JSON file in the outlines folder must belong to a frame)")
     out = []
     for p in frames:
         image = read_image(p)
         outer, inner = read_labelme(files[p.stem], (image.shape[1], image.shape[0]))
         mask = Annotation(0, outer, inner).mask(image.shape[:2])
+        if inner is not None and not (polygon_mask(image.shape[:2], inner) & polygon_mask(image.shape[:2], outer)).any():
+            raise DatasetError(f"{files[p.stem]}: the mouth opening lies outside the lip outline (labels swapped?)")
         if not mask.any():
             raise DatasetError(f"{files[p.stem]}: no pixel lies inside the lip outline (outside the opening)")
         try:

@@ -51,7 +51,8 @@ def profiles_line(result) -> str:
 
 def main_thresholds(args: argparse.Namespace) -> int:
     if not args.auto and args.masks_out:
-        raise ConfigError("--masks-out goes with --auto (the masks of --masks are already files)")
+        raise ConfigError("--masks-out goes with --auto (the masks of --masks, or the outlines of --outlines, "
+                          "are already files)")
     confidence = None
     if args.auto:
         frames, confidence = _auto_frames(args)

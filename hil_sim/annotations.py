@@ -74,29 +74,44 @@ def polygon_mask(shape: tuple[int, int], polygon: np.ndarray) -> np.ndarray:
     """The pixels of an (H, W) image whose centres lie inside a closed polygon or on its edge,
     as bool (H, W).
 
-    ``polygon`` is (M, 2) ``(x, y)`` with pixel centres at integers; even-odd rule.
-    (``cv2.fillPoly`` also fills every pixel an edge passes through: about half a pixel too much
-    all round, which on a 4-6 px lip band round the teeth is a tenth of its area.)
+    ``polygon`` is (M >= 3, 2) finite ``(x, y)`` with pixel centres at integers; even-odd rule,
+    row by row (memory ∝ one row, time ∝ rows × (edges + columns)). (``cv2.fillPoly`` also fills
+    every pixel an edge passes through: about half a pixel too much all round, which on a 4-6 px
+    lip band round the teeth is a tenth of its area.)
+
+    Raises
+    ------
+    InputArrayError
+        On a polygon of another shape or with non-finite points.
     """
     p = np.asarray(polygon, np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 3 or not np.isfinite(p).all():
+        raise InputArrayError(f"a polygon must be finite with shape (M >= 3, 2), got {p.shape}")
     h, w = shape
     m = np.zeros((h, w), bool)
     x0, x1 = max(int(np.ceil(p[:, 0].min())), 0), min(int(np.floor(p[:, 0].max())), w - 1)
     y0, y1 = max(int(np.ceil(p[:, 1].min())), 0), min(int(np.floor(p[:, 1].max())), h - 1)
     if x1 < x0 or y1 < y0:
         return m
-    ys = np.arange(y0, y1 + 1, dtype=np.float64)[:, None, None]  # (rows, 1, 1)
-    xs = np.arange(x0, x1 + 1, dtype=np.float64)[None, None, :]  # (1, 1, columns)
-    a, b = p, np.roll(p, -1, axis=0)
-    ax, ay, bx, by = (v[None, :, None] for v in (a[:, 0], a[:, 1], b[:, 0], b[:, 1]))  # (1, edges, 1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xc = ax + (ys - ay) * (bx - ax) / (by - ay)  # where each edge meets the row's centre line
-    crosses = (ay <= ys) != (by <= ys)  # half-open, so a vertex on the line counts once
-    inside = (crosses & (xc > xs)).sum(axis=1) % 2 == 1
-    spans = (np.minimum(ay, by) <= ys) & (ys <= np.maximum(ay, by))
-    flat = (ay == by) & (np.minimum(ax, bx) <= xs) & (xs <= np.maximum(ax, bx))
-    on_edge = (spans & ((ay != by) & (np.abs(xc - xs) < 1e-9) | flat)).any(axis=1)
-    m[y0 : y1 + 1, x0 : x1 + 1] = inside | on_edge
+    ax, ay = p[:, 0], p[:, 1]
+    bx, by = np.roll(ax, -1), np.roll(ay, -1)
+    flat = ay == by
+    lo_y, hi_y = np.minimum(ay, by), np.maximum(ay, by)
+    xs = np.arange(x0, x1 + 1, dtype=np.float64)
+    for y in range(y0, y1 + 1):
+        # Edges spanning the row's centre line, half-open so that a vertex on it counts once.
+        cross = (ay <= y) != (by <= y)
+        xc = np.sort(ax[cross] + (y - ay[cross]) * (bx[cross] - ax[cross]) / (by[cross] - ay[cross]))
+        row = (xc.size - np.searchsorted(xc, xs, side="right")) % 2 == 1  # odd crossings right of it
+        # Centres on an edge: a sloped one through them, or a flat one along the row.
+        slope = ~flat & (lo_y <= y) & (y <= hi_y)
+        xe = ax[slope] + (y - ay[slope]) * (bx[slope] - ax[slope]) / (by[slope] - ay[slope])
+        k = np.rint(xe)
+        k = k[(np.abs(xe - k) < 1e-9) & (k >= x0) & (k <= x1)].astype(np.int64)
+        row[k - x0] = True
+        for j in np.flatnonzero(flat & (ay == y)):
+            row |= (xs >= min(ax[j], bx[j])) & (xs <= max(ax[j], bx[j]))
+        m[y, x0 : x1 + 1] = row
     return m
 
 
@@ -176,6 +191,16 @@ def mean_outline(outlines: list[np.ndarray], n_points: int = _CONSENSUS_POINTS) 
     return np.vstack([up[:-1], low[::-1][:-1]])
 
 
+def consensus(by: dict) -> tuple[np.ndarray, np.ndarray | None]:
+    """The consensus ``(outer, inner)`` of annotators' ``{name: (outer, inner or None)}``
+    (:func:`mean_outline`; one annotator's own where only one drew it)."""
+    outer = mean_outline([o for o, _ in by.values()]) if len(by) > 1 else next(iter(by.values()))[0]
+    inners = [i for _, i in by.values() if i is not None]
+    # An opening one annotator saw is there: the others' closed lips do not cancel it.
+    inner = None if not inners else (inners[0] if len(inners) == 1 else mean_outline(inners))
+    return outer, inner
+
+
 def annotator_spread(a: Annotation) -> float | None:
     """Mean contour distance between two annotators' outer outlines (px), None with fewer than
     two (with more, the mean over all pairs)."""
@@ -239,10 +264,7 @@ def load_annotations(path: Path, who: str = CONSENSUS) -> list[Annotation]:
             if not by:
                 raise ValueError(f"{where}: no outer outline")
             if who == CONSENSUS:
-                outer = mean_outline([o for o, _ in by.values()]) if len(by) > 1 else next(iter(by.values()))[0]
-                inners = [i for _, i in by.values() if i is not None]
-                # An opening one annotator saw is there: the others' closed lips do not cancel it.
-                inner = None if not inners else (inners[0] if len(inners) == 1 else mean_outline(inners))
+                outer, inner = consensus(by)
             elif who in by:
                 outer, inner = by[who]
             else:

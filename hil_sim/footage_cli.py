@@ -19,7 +19,7 @@ from lipcap.host.roi_follow import RoiFollower
 from lipcap.outputs import atomic_dir
 from lipcap.overlay import draw_contour, overlay
 
-from .annotations import Annotation, annotator_spread
+from .annotations import Annotation, annotator_spread, consensus
 from .footage import (ANNOTATIONS, RIG_VIEW, STILL_ANNOTATIONS, by_placement, fetch_clip, fetch_stills,
                       labelled_frames, load_annotations, read_stills, read_video, rig_views)
 
@@ -338,10 +338,12 @@ def _truth_figures(a) -> dict:
         return {"annotator_worst_point_pct_of_width": None, "annotator_vs_consensus_pct_of_width": None,
                 "annotator_mask_iou_vs_consensus": None}
     worst = max(float(point_to_polyline_distance(p, q).max()) for p in outs for q in outs if p is not q)
-    alone = float(np.mean([contour_error(o, a.outer) for o in outs]))
+    # Against their consensus even where the evaluation scores against one of them (--annotator).
+    outer, inner = consensus(a.by)
+    alone = float(np.mean([contour_error(o, outer) for o in outs]))
     # The own-mask IoU's floor: each person's mask against the consensus mask (any canvas holding all).
-    shape = tuple(int(np.ceil(max(o[:, k].max() for o in outs + [a.outer]))) + 2 for k in (1, 0))
-    truth = a.mask(shape)
+    shape = tuple(int(np.ceil(max(o[:, k].max() for o in outs + [outer]))) + 2 for k in (1, 0))
+    truth = Annotation(a.frame, outer, inner).mask(shape)
     ious = [mask_iou(Annotation(a.frame, o, i).mask(shape), truth) for o, i in a.by.values()]
     return {"annotator_worst_point_pct_of_width": 100 * worst / a.width,
             "annotator_vs_consensus_pct_of_width": 100 * alone / a.width,

@@ -52,6 +52,7 @@ LUMA_BLUR_RADIUS = (int(round(LUMA_SIGMA * 8 + 1)) | 1) // 2
 # A valley ending inside the mask whose end point lies further than this (px) above or below the
 # valley's row: the mask's last columns hold one lip, not lips joined beyond (:func:`_joined_beyond`).
 JOIN_OFFSET = 2.5
+JOIN_REACH = 3.0  # … and no more than this (px) beyond the valley's end: a slope of 1/2 moves 1.5 px
 # Taper of the edges onto the corner: offset from the corner row ∝ (distance to corner)^p.
 # 1 is a straight line; lips round off towards the corner, a little fuller than straight.
 TAPER_POWER = 0.7
@@ -261,9 +262,10 @@ def find_corners(image: np.ndarray, edges: LipEdges) -> tuple[Corner | None, Cor
 
 
 def _joined_beyond(end: np.ndarray, corner: Corner) -> bool:
-    """Whether the mask's end point lies on the valley's row at its end (within ``JOIN_OFFSET``
-    px), as where lips join beyond the valley's end; off it, the mask's last columns hold one lip."""
-    return abs(float(end[1]) - corner.y) <= JOIN_OFFSET
+    """Whether lips join beyond the valley's end: the mask's end point lies on the valley's row
+    (within ``JOIN_OFFSET`` px) or more than ``JOIN_REACH`` px beyond the valley's end (so far that
+    a tilted mouth's valley could have risen or fallen that much); else its last columns hold one lip."""
+    return abs(float(end[1]) - corner.y) <= JOIN_OFFSET or abs(float(end[0]) - corner.x) > JOIN_REACH
 
 
 def corner_step(image: np.ndarray, mask: np.ndarray, edges: LipEdges) -> LipEdges:

@@ -602,6 +602,8 @@ def monotone_halves(c):
     n = c.shape[0]
     h = n // 2
     out = c.copy()
+    if n < 4:
+        return out
     lo, hi = c[0, 0], c[h, 0]
     if not lo < hi:
         return out

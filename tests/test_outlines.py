@@ -56,13 +56,51 @@ def test_the_mouth_opening_is_not_lip(tmp_path):
     ([("mouth", _square(10, 10, 20, 20), "polygon")], (64, 48), "found 0 and 1"),
     ([("lips", _square(10, 10, 90, 20), "polygon")], (64, 48), "reaches off the 64x48 image"),
     ([("lips", _square(10, 10, 20, 20), "polygon")], (640, 480), "drawn on a 640x480 image"),
-    ([("lips", [[1, 2, 3]] * 8, "polygon")], (64, 48), "finite [x, y] pairs"),
+    ([("lips", [[1, 2, 3]] * 8, "polygon")], (64, 48), "[x, y] number pairs"),
+    ([("lips", [["10", "10"]] * 8, "polygon")], (64, 48), "[x, y] number pairs"),
+    ([("lips", [[True, False]] * 8, "polygon")], (64, 48), "[x, y] number pairs"),
+    ([("lips", [[10 ** 400, 10]] * 8, "polygon")], (64, 48), "finite [x, y] pairs"),
+    ([("lips", [(10 + k, 20) for k in range(8)], "polygon")], (64, 48), "encloses no area"),
+    ([("lips", [(10, 10), (14, 14), (20, 20), (20, 10), (16, 14), (10, 20)], "polygon")], (64, 48),
+     "crosses itself"),
+    ([("lips", _square(10, 10, 40, 30), "polygon"), ("mouth", [(15, 15), (20, 15)], "polygon")], (64, 48),
+     "click at least 3 round the opening"),
 ])
 def test_bad_outline_files_are_refused_by_name(tmp_path, shapes, size, message):
     _labelme(tmp_path / "a.json", shapes, size)
     with pytest.raises(DatasetError, match="a.json") as e:
         read_labelme(tmp_path / "a.json", (64, 48))
     assert message in str(e.value)
+
+
+def test_odd_files_say_what_is_odd(tmp_path):
+    path = tmp_path / "a.json"
+    path.write_text("[]")
+    with pytest.raises(DatasetError, match="not a labelme file"):
+        read_labelme(path, (64, 48))
+    path.write_text(json.dumps({"shapes": [], "imageWidth": "64", "imageHeight": 48}))
+    with pytest.raises(DatasetError, match="whole numbers, got '64' and 48"):
+        read_labelme(path, (64, 48))
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(DatasetError, match="not a readable labelme JSON"):
+        read_labelme(path, (64, 48))
+    # Saved with a byte-order mark, or as UTF-16, with a non-ASCII label elsewhere in the file: read.
+    _labelme(path, [("lips", _square(10, 10, 20, 20), "polygon")])
+    data = json.loads(path.read_text())
+    data["flags"] = {"Lèvres": True}
+    for encoded in (b"\xef\xbb\xbf" + json.dumps(data, ensure_ascii=False).encode(),
+                    json.dumps(data, ensure_ascii=False).encode("utf-16")):
+        path.write_bytes(encoded)
+        outer, inner = read_labelme(path, (64, 48))
+        assert outer.shape == (8, 2) and inner is None
+
+
+def test_a_mouth_outside_the_lips_is_refused(tmp_path):
+    cv2.imwrite(str(tmp_path / "a.png"), np.zeros((48, 64, 3), np.uint8))
+    _labelme(tmp_path / "a.json", [("lips", _square(5, 5, 25, 20), "polygon"),
+                                   ("mouth", _square(35, 25, 50, 40), "polygon")])
+    with pytest.raises(DatasetError, match="a.json: the mouth opening lies outside the lip outline"):
+        load_outlined(tmp_path, tmp_path)
 
 
 def test_missing_orphan_and_damaged_files_are_named(tmp_path):

@@ -40,3 +40,12 @@ def test_one_annotator_has_no_truth_figures():
     t = _truth_figures(Annotation(0, o, None, by={"A": (o, None)}))
     assert t == {"annotator_worst_point_pct_of_width": None, "annotator_vs_consensus_pct_of_width": None,
                  "annotator_mask_iou_vs_consensus": None}
+
+
+def test_the_consensus_is_theirs_when_one_annotator_is_scored_against():
+    """Under --annotator A the annotation's outline is A's own; the truth figures stay against the
+    two's consensus."""
+    up, down = _ellipse(cy=58.0), _ellipse(cy=62.0)
+    both = _annotation(up, down)
+    as_a = Annotation(0, up, None, by=both.by)
+    assert _truth_figures(as_a) == _truth_figures(both)
