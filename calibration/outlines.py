@@ -55,9 +55,10 @@ def read_labelme(path: str | os.PathLike, image_size: tuple[int, int]) -> tuple[
     Raises
     ------
     DatasetError
-        Naming the file and the problem: not labelme JSON, no or two outer outlines, an unknown
-        label, a shape that is not a polygon, too few points, points off the image or an image
-        size other than the frame's.
+        Naming the file and the problem: not labelme JSON, no or two outer outlines (or two
+        openings), an unknown label, a shape that is not a polygon, points that are not number
+        pairs, too few points, points off the image, an outline that crosses itself or encloses no
+        area, or an image size other than the frame's.
     """
     path = Path(path)
     try:
@@ -154,7 +155,8 @@ def load_outlined(frames_dir: str | os.PathLike, outlines_dir: str | os.PathLike
     ------
     DatasetError
         Naming the file: a frame without an outline file, an outline file without a frame, a file
-        :func:`read_labelme` refuses, or an outline with no lip pixels inside.
+        :func:`read_labelme` refuses, an opening outside the lip outline, or an outline with no lip
+        pixels inside.
     """
     frames = list_images(frames_dir)
     outlines_dir = Path(outlines_dir)
