@@ -94,3 +94,44 @@ def test_evaluate_names_the_annotators_when_one_drew_nothing(tmp_path, which, na
                        capture_output=True, text=True, timeout=120, check=False)
     assert r.returncode != 0 and f"drawn by {names}" in r.stderr
     assert not (tmp_path / "out").exists() and not (tmp_path / "none").exists()  # nothing written or fetched
+
+
+def _inside_or_on(poly, x, y):
+    """Brute force, one point: on an edge (within 1e-9), else the even-odd crossing rule."""
+    n = len(poly)
+    for i in range(n):
+        (ax, ay), (bx, by) = poly[i], poly[(i + 1) % n]
+        cross = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
+        if abs(cross) < 1e-9 and min(ax, bx) - 1e-9 <= x <= max(ax, bx) + 1e-9 \
+                and min(ay, by) - 1e-9 <= y <= max(ay, by) + 1e-9:
+            return True
+    inside = False
+    for i in range(n):
+        (ax, ay), (bx, by) = poly[i], poly[(i + 1) % n]
+        if (ay <= y) != (by <= y) and ax + (y - ay) * (bx - ax) / (by - ay) > x:
+            inside = not inside
+    return inside
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_polygon_mask_matches_a_point_by_point_test(seed):
+    """Sloped, flat and vertical edges, vertices on pixel centres, half-pixels and anywhere, parts
+    off the image: the row-by-row fill agrees with testing every pixel centre on its own."""
+    from lipcap.hil_sim.annotations import polygon_mask
+
+    rng = np.random.default_rng(seed)
+    for k in range(8):
+        p = rng.uniform(-4, 24, (int(rng.integers(3, 12)), 2))
+        p = np.round(p * (1, 2, 4)[k % 3]) / (1, 2, 4)[k % 3]  # whole, half and quarter pixels
+        m = polygon_mask((20, 22), p)
+        ref = np.array([[_inside_or_on(p.tolist(), x, y) for x in range(22)] for y in range(20)])
+        assert np.array_equal(m, ref), (seed, k)
+
+
+def test_polygon_mask_refuses_a_malformed_polygon():
+    from lipcap.errors import InputArrayError
+    from lipcap.hil_sim.annotations import polygon_mask
+
+    for bad in (np.zeros((2, 2)), np.zeros((4, 3)), np.array([[0, 0], [5, np.nan], [5, 5]])):
+        with pytest.raises(InputArrayError):
+            polygon_mask((10, 10), bad)
