@@ -36,6 +36,34 @@ def write_mask(path: str | os.PathLike, mask: np.ndarray) -> None:
         raise OSError(f"could not write the mask {path}")
 
 
+def pair_by_stem(frames_dir: str | os.PathLike, side_dir: str | os.PathLike, suffix: str, what: str,
+                 hint: str) -> tuple[list[Path], dict[str, Path]]:
+    """The frames of a folder and, by file stem, the ``suffix`` files of ``side_dir`` that go with
+    them (a mask, an outline): ``(frames, {stem: file})``.
+
+    Raises
+    ------
+    DatasetError
+        On no frames, no such folder, a frame without its ``what`` file (``hint`` says what one is)
+        or a file without a frame.
+    """
+    frames = list_images(frames_dir)
+    side_dir = Path(side_dir)
+    if not side_dir.is_dir():
+        raise DatasetError(f"{side_dir}: {what}s folder not found")
+    files = {p.stem: p for p in side_dir.iterdir() if p.suffix.lower() == suffix}
+    missing = [p.name for p in frames if p.stem not in files]
+    if missing:
+        raise DatasetError(f"no {what} in {side_dir} for frame(s): {', '.join(missing[:10])}"
+                           + (" …" if len(missing) > 10 else "") + f" ({hint})")
+    stems = {p.stem for p in frames}
+    orphans = sorted(m for m in files if m not in stems)
+    if orphans:
+        raise DatasetError(f"{what} file(s) without a frame in {frames_dir}: "
+                           + ", ".join(f"{m}{suffix}" for m in orphans[:10]) + (" …" if len(orphans) > 10 else ""))
+    return frames, files
+
+
 def load_labelled(frames_dir: str | os.PathLike, masks_dir: str | os.PathLike) -> list[LabelledFrame]:
     """Frames and their masks, matched by file stem, sorted by frame name.
 
@@ -46,21 +74,7 @@ def load_labelled(frames_dir: str | os.PathLike, masks_dir: str | os.PathLike) -
         unreadable image or mask, a mask of another size, or a mask with no
         lip pixels.
     """
-    frames = list_images(frames_dir)
-    masks_dir = Path(masks_dir)
-    if not masks_dir.is_dir():
-        raise DatasetError(f"{masks_dir}: masks folder not found")
-    masks = {p.stem: p for p in masks_dir.iterdir() if p.suffix.lower() == ".png"}
-    stems = {p.stem for p in frames}
-    missing = [p.name for p in frames if p.stem not in masks]
-    if missing:
-        raise DatasetError(f"no mask in {masks_dir} for frame(s): {', '.join(missing[:10])}"
-                           + (" …" if len(missing) > 10 else "")
-                           + " (masks are PNG files with the frame's file stem)")
-    orphans = sorted(m for m in masks if m not in stems)
-    if orphans:
-        raise DatasetError(f"mask(s) without a frame in {frames_dir}: "
-                           + ", ".join(f"{m}.png" for m in orphans[:10]))
+    frames, masks = pair_by_stem(frames_dir, masks_dir, ".png", "mask", "masks are PNG files with the frame's file stem")
     out = []
     for p in frames:
         image = read_image(p)

@@ -24,8 +24,9 @@ import numpy as np
 
 from lipcap.errors import DatasetError, InputArrayError
 from lipcap.hil_sim.annotations import Annotation, mean_outline, polygon_mask
-from lipcap.host.frame_source import list_images, read_image
+from lipcap.host.frame_source import read_image
 
+from .dataset import pair_by_stem
 from .thresholds import LabelledFrame
 
 OUTER_LABELS = ("lips", "outer")
@@ -158,22 +159,8 @@ def load_outlined(frames_dir: str | os.PathLike, outlines_dir: str | os.PathLike
         :func:`read_labelme` refuses, an opening outside the lip outline, or an outline with no lip
         pixels inside.
     """
-    frames = list_images(frames_dir)
-    outlines_dir = Path(outlines_dir)
-    if not outlines_dir.is_dir():
-        raise DatasetError(f"{outlines_dir}: outlines folder not found")
-    files = {p.stem: p for p in outlines_dir.iterdir() if p.suffix.lower() == ".json"}
-    missing = [p.name for p in frames if p.stem not in files]
-    if missing:
-        raise DatasetError(f"no outline in {outlines_dir} for frame(s): {', '.join(missing[:10])}"
-                           + (" …" if len(missing) > 10 else "")
-                           + " (labelme JSON files with the frame's file stem)")
-    stems = {p.stem for p in frames}
-    orphans = sorted(s for s in files if s not in stems)
-    if orphans:
-        raise DatasetError(f"outline file(s) without a frame in {frames_dir}: "
-                           + ", ".join(f"{s}.json" for s in orphans[:10]) + (" …" if len(orphans) > 10 else "")
-                           + " (every JSON file in the outlines folder must belong to a frame)")
+    frames, files = pair_by_stem(frames_dir, outlines_dir, ".json", "outline",
+                                 "labelme JSON files with the frame's file stem")
     out = []
     for p in frames:
         image = read_image(p)
