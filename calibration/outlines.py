@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from lipcap.errors import DatasetError, InputArrayError
-from lipcap.hil_sim.annotations import Annotation, mean_outline, polygon_mask
+from lipcap.hil_sim.annotations import mean_outline, polygon_mask
 from lipcap.host.frame_source import read_image
 
 from .dataset import pair_by_stem
@@ -165,9 +165,13 @@ def load_outlined(frames_dir: str | os.PathLike, outlines_dir: str | os.PathLike
     for p in frames:
         image = read_image(p)
         outer, inner = read_labelme(files[p.stem], (image.shape[1], image.shape[0]))
-        mask = Annotation(0, outer, inner).mask(image.shape[:2])
-        if inner is not None and not (polygon_mask(image.shape[:2], inner) & polygon_mask(image.shape[:2], outer)).any():
-            raise DatasetError(f"{files[p.stem]}: the mouth opening lies outside the lip outline (labels swapped?)")
+        # As Annotation.mask, each polygon filled once: the opening is also checked against the lips.
+        mask = polygon_mask(image.shape[:2], outer)
+        if inner is not None:
+            opening = polygon_mask(image.shape[:2], inner)
+            if not (opening & mask).any():
+                raise DatasetError(f"{files[p.stem]}: the mouth opening lies outside the lip outline (labels swapped?)")
+            mask &= ~opening
         if not mask.any():
             raise DatasetError(f"{files[p.stem]}: no pixel lies inside the lip outline (outside the opening)")
         try:
