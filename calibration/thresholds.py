@@ -27,7 +27,11 @@ binary lip masks:
    with it. ``"hsi-box"`` keeps the paper's box alone.
 5. **Lighting**: the skin colour around the mouth and the range of light the
    run-time adaptation can follow (:mod:`lipcap.calibration.lighting`).
-6. **Edge profiles** (with the classifier): what the image looks like across
+6. **Shape prior** (with the classifier, 4 or more outlined frames): the
+   outlines' shapes up to a similarity (:mod:`lipcap.host.shape_prior`),
+   kept unless it moves the frames' own contours away from their outlines,
+   each frame constrained by a prior of the other frames.
+7. **Edge profiles** (with the classifier): what the image looks like across
    each frame's outline (:mod:`lipcap.host.edge_profiles`), kept when they
    bring the frames' own contours closer to their outlines, each frame's
    contour refined with profiles learnt from the other frames.
@@ -50,6 +54,7 @@ from lipcap.host.edge_profiles import fit_profiles, refine_contour
 from lipcap.host.extract import extract_contour
 from lipcap.host.metrics import contour_error, mask_iou
 from lipcap.host.regions import keep_lip_regions
+from lipcap.host.shape_prior import fit_shape_prior
 from lipcap.host.threshold import HSIThresholds, lip_mask
 
 from .lighting import learn_lighting
@@ -83,6 +88,9 @@ class CalibrationResult:
     #: The frames' contours against their outlines without and with edge profiles learnt from the
     #: other frames (mean px); None when not tried (the HSI box, fewer than 3 frames with lips).
     profiles_error_px: Optional[tuple[float, float]] = None
+    #: The same without and with a shape prior learnt from the other frames' outlines; None when
+    #: not tried (the HSI box, fewer than 4 frames with lips and an outline).
+    shape_prior_error_px: Optional[tuple[float, float]] = None
 
 
 def choose_roi(masks: Sequence[np.ndarray], margin: int) -> Roi:
@@ -350,6 +358,40 @@ def _choose_profiles(calib: LipCalibration, crops, outlines):
     return fit_profiles([p[0] for p in pairs], [p[1] for p in pairs]), errors
 
 
+# A shape prior is there for the frames calibration did not see (a mask leaking into the chin); on
+# the calibration's own frames it mostly changes nothing. It is left out only when it makes their
+# contours worse by more than this (fraction, px), each frame fitted with a prior of the others.
+PRIOR_MAX_LOSS = (0.02, 0.01)
+PRIOR_MIN_FRAMES = 4  # three to learn from (one shape direction) when each frame is left out
+
+
+def _choose_shape_prior(calib: LipCalibration, crops, outlines):
+    """A shape prior from every outline unless, each frame's contour constrained by a prior of the
+    others' outlines, it moves the contours away from their outlines; (prior or None, (mean error
+    without, with) px or None when fewer than PRIOR_MIN_FRAMES frames have lips and an outline)."""
+    pairs = []
+    lut = ProbabilityLUT(calib.classifier)
+    for crop, o in zip(crops, outlines):
+        if o is None:
+            continue
+        res = extract_contour(crop, calib, roi_applied=True, masker=lut, profiles=None, shape_prior=None)
+        if res.found:
+            pairs.append((crop, o, res.contour))
+    if len(pairs) < PRIOR_MIN_FRAMES:
+        return None, None
+    plain, fitted = [], []
+    off = np.array([calib.roi.x, calib.roi.y], np.float64)
+    for i, (crop, o, c) in enumerate(pairs):
+        prior = fit_shape_prior([p[1] for j, p in enumerate(pairs) if j != i])
+        res = extract_contour(crop, calib, roi_applied=True, masker=lut, profiles=None, shape_prior=prior)
+        plain.append(contour_error(c - off, o))
+        fitted.append(contour_error(res.contour - off, o) if res.found else math.inf)
+    errors = (float(np.mean(plain)), float(np.mean(fitted)))
+    if not errors[1] <= max(errors[0] * (1 + PRIOR_MAX_LOSS[0]), errors[0] + PRIOR_MAX_LOSS[1]):
+        return None, errors
+    return fit_shape_prior([p[1] for p in pairs]), errors
+
+
 def _box_min_area(frames, roi, thr) -> int:
     """The area threshold the HSI box would get: a first guess for the classifier's own choice."""
     return _choose_min_area(frames, roi, lambda img: lip_mask(img, thr))[0]
@@ -420,9 +462,12 @@ def calibrate_thresholds(
         n_frames=len(frames),
         source=source,
     )
-    profile_errors = None
+    profile_errors = prior_errors = None
     if clf is not None:
         outlines = [_outline_in(f, roi, c, m) for f, c, m in zip(frames, crops, masks)]
+        # The prior first: at run time it shapes the contour the profiles then refine.
+        prior, prior_errors = _choose_shape_prior(calib, crops, outlines)
+        calib = replace(calib, shape_prior=prior)
         profiles, profile_errors = _choose_profiles(calib, crops, outlines)
         calib = replace(calib, profiles=profiles)
-    return CalibrationResult(calib, tuple(per_frame), float(best_iou), profile_errors)
+    return CalibrationResult(calib, tuple(per_frame), float(best_iou), profile_errors, prior_errors)

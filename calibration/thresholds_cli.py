@@ -49,6 +49,18 @@ def profiles_line(result) -> str:
             f"{errors[1]:.3f} px refined by profiles learnt from the other frames")
 
 
+def prior_line(result) -> str:
+    """What calibration decided about the shape prior (lipcap.host.shape_prior), in one line."""
+    errors = result.shape_prior_error_px
+    if errors is None:
+        return "shape prior: not tried (the HSI box, or fewer than 4 frames with lips found)"
+    prior = result.calibration.shape_prior
+    verdict = (f"kept ({len(prior.std)} shape directions from {prior.n_frames} outlines)" if prior is not None
+               else "left out (it moved the contours away from their outlines)")
+    return (f"shape prior: {verdict}: the frames' contours {errors[0]:.3f} px from their outlines, "
+            f"{errors[1]:.3f} px constrained by a prior of the other frames")
+
+
 def main_thresholds(args: argparse.Namespace) -> int:
     if not args.auto and args.masks_out:
         raise ConfigError("--masks-out goes with --auto (the masks of --masks, or the outlines of --outlines, "
@@ -80,6 +92,7 @@ def main_thresholds(args: argparse.Namespace) -> int:
         print(f"lighting: adapted thresholds follow light ×{1 / lt.gain_max:.2f}..×{1 / lt.gain_min:.2f} "
               f"(the box alone ×{lt.raw_range[0]:.2f}..×{lt.raw_range[1]:.2f}); skin B/G/R "
               + "/".join(f"{v:.0f}" for v in lt.skin_bgr))
+    print(prior_line(result))
     print(profiles_line(result))
     calib.save(args.out)
     print(f"wrote {args.out}", file=sys.stderr)

@@ -150,15 +150,17 @@ def _extract_one(extractor, frame, follow):
     return res
 
 
-def _held_out(frames, anns, labelled, margin, classifier, mask_corners=None, follow=False, no_profiles=None):
+def _held_out(frames, anns, labelled, margin, classifier, mask_corners=None, follow=False, no_profiles=None,
+              no_prior=None):
     """Leave one annotated frame out, calibrate on the rest of its placement, extract the one left
     out: [(Extraction, error px or None)] in the annotations' order. With a list as
     ``mask_corners``, also the same frames with the corners where the mask ends (the corner step
     off, as before it existed: :mod:`lipcap.host.corners`), appended as (error %, worst point %,
     contour); with a list as ``no_profiles``, the same without edge profiles
     (:mod:`lipcap.host.edge_profiles`), appended as (error %, worst point %, contour, whether the
-    calibration kept profiles, its profile errors). ``follow``: the ROI followed where the lips
-    touch its border (:func:`_extract_one`)."""
+    calibration kept profiles, its profile errors); with a list as ``no_prior``, the same without
+    the shape prior (:mod:`lipcap.host.shape_prior`), appended likewise. ``follow``: the ROI
+    followed where the lips touch its border (:func:`_extract_one`)."""
     out = []
     for a in anns:
         train = [labelled[b.frame] for b in _training(anns, a)]
@@ -173,6 +175,10 @@ def _held_out(frames, anns, labelled, margin, classifier, mask_corners=None, fol
             off = _extract_one(Extractor(calib, profiles=None), frames[a.frame], follow)
             no_profiles.append((*_scores(off, a), off.contour, calib.profiles is not None,
                                 result.profiles_error_px))
+        if no_prior is not None:
+            off = _extract_one(Extractor(calib, shape_prior=None), frames[a.frame], follow)
+            no_prior.append((*_scores(off, a), off.contour, calib.shape_prior is not None,
+                             result.shape_prior_error_px))
     return out
 
 
@@ -255,9 +261,9 @@ def _score_frames(frames, anns, labelled, args, view_size):
     """Leave-one-out scores of annotated frames (each calibrated on the rest of its placement):
     (rows, held-out tiles, corner tiles, comparison tiles, edge-profile tiles), one row per annotation."""
     rows, tiles, corner_tiles, compare, profile_tiles = [], [], [], [], []
-    mask_corners, no_profiles = [], []
+    mask_corners, no_profiles, no_prior = [], [], []
     held = _held_out(frames, anns, labelled, args.margin, args.classifier, mask_corners, args.follow_roi,
-                     no_profiles)
+                     no_profiles, no_prior)
     base = (_held_out(frames, anns, labelled, args.margin, args.compare_with, follow=args.follow_roi)
             if args.compare_with else None)
     vw, vh = view_size
@@ -276,6 +282,10 @@ def _score_frames(frames, anns, labelled, args, view_size):
                      # The calibration's own test: its frames' contours vs their outlines, px, without
                      # and with profiles learnt from the other frames.
                      "profiles_calibration_error_px": no_profiles[k][4],
+                     "no_prior_error_pct_of_width": no_prior[k][0],
+                     "no_prior_worst_point_pct_of_width": no_prior[k][1],
+                     "prior_kept": no_prior[k][3],
+                     "prior_calibration_error_px": no_prior[k][4],
                      "error_pct_of_width": None if err is None else 100 * err / a.width,
                      "worst_point_pct_of_width": None if not res.found else
                      100 * float(point_to_polyline_distance(res.contour, a.outer).max()) / a.width,
@@ -355,6 +365,11 @@ def _mean_of(rows, key):
     return float(np.mean(v)) if v else None
 
 
+def _max_of(rows, key):
+    vals = [r[key] for r in rows if r[key] is not None]
+    return max(vals) if vals else None
+
+
 def _placement_summary(rows) -> dict:
     """Per placement: frames, found, mean/max error and worst point (% of the lip width), edge
     biases, the corners-where-the-mask-ends figures, the own-mask figures and the annotators' spread."""
@@ -365,23 +380,21 @@ def _placement_summary(rows) -> dict:
         per_placement[name] = {
             "frames": len(mine), "found": len(e), "mean": _mean_of(mine, "error_pct_of_width"),
             "max": max(e, default=None),
-            "worst_point": max((r["worst_point_pct_of_width"] for r in mine
-                                if r["worst_point_pct_of_width"] is not None), default=None),
+            "worst_point": _max_of(mine, "worst_point_pct_of_width"),
             "upper_edge_bias_px": _mean_of(mine, "upper_edge_bias_px"),
             "lower_edge_bias_px": _mean_of(mine, "lower_edge_bias_px"),
             "mask_corners_mean": _mean_of(mine, "mask_corners_error_pct_of_width"),
-            "mask_corners_worst_point": max((r["mask_corners_worst_point_pct_of_width"] for r in mine
-                                             if r["mask_corners_worst_point_pct_of_width"] is not None),
-                                            default=None),
+            "mask_corners_worst_point": _max_of(mine, "mask_corners_worst_point_pct_of_width"),
             "no_profiles_mean": _mean_of(mine, "no_profiles_error_pct_of_width"),
-            "no_profiles_worst_point": max((r["no_profiles_worst_point_pct_of_width"] for r in mine
-                                            if r["no_profiles_worst_point_pct_of_width"] is not None), default=None),
+            "no_profiles_worst_point": _max_of(mine, "no_profiles_worst_point_pct_of_width"),
             "profiles_kept": sum(bool(r["profiles_kept"]) for r in mine),
+            "no_prior_mean": _mean_of(mine, "no_prior_error_pct_of_width"),
+            "no_prior_worst_point": _max_of(mine, "no_prior_worst_point_pct_of_width"),
+            "prior_kept": sum(bool(r["prior_kept"]) for r in mine),
             "own_mask_mean": _mean_of(mine, "own_mask_error_pct_of_width"),
             "own_mask_iou_min": min((r["own_mask_iou"] for r in mine), default=None),
             "annotator_spread_mean": _mean_of(mine, "annotator_spread_pct_of_width"),
-            "annotator_worst_point": max((r["annotator_worst_point_pct_of_width"] for r in mine
-                                          if r["annotator_worst_point_pct_of_width"] is not None), default=None),
+            "annotator_worst_point": _max_of(mine, "annotator_worst_point_pct_of_width"),
             "annotator_vs_consensus_mean": _mean_of(mine, "annotator_vs_consensus_pct_of_width"),
             "annotator_mask_iou_min": min((r["annotator_mask_iou_vs_consensus"] for r in mine
                                            if r["annotator_mask_iou_vs_consensus"] is not None), default=None)}
@@ -401,6 +414,9 @@ def _print_placements(per_placement) -> None:
                  f"; without edge profiles: mean {p['no_profiles_mean']:.2f} %, worst point "
                  f"{p['no_profiles_worst_point']:.1f} % (profiles kept by {p['profiles_kept']}/{p['frames']} "
                  "calibrations)")
+              + ("" if p["no_prior_mean"] is None else
+                 f"; without the shape prior: mean {p['no_prior_mean']:.2f} %, worst point "
+                 f"{p['no_prior_worst_point']:.1f} % (prior kept by {p['prior_kept']}/{p['frames']} calibrations)")
               + f"; edges vs the outline: upper {p['upper_edge_bias_px']:+.2f} px, lower "
                 f"{p['lower_edge_bias_px']:+.2f} px (mean, + = lower)"
               + ("" if p["own_mask_mean"] is None else

@@ -299,7 +299,8 @@ def spiked(image: np.ndarray, outline: np.ndarray, lip_mask: np.ndarray, rng: np
 
 
 def main_bench_shapefit(args: argparse.Namespace) -> int:
-    """Contours with and without the lip shape model, on clean frames and frames with a spike."""
+    """Contours without and with the calibration's shape prior and the lip shape model, on clean frames
+    and frames with a spike."""
     from lipcap.calibration.shape import fit_shape_model
     from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
     from lipcap.hil_sim.synth import generate_sequence
@@ -309,26 +310,31 @@ def main_bench_shapefit(args: argparse.Namespace) -> int:
     train = list(generate_sequence(40, seed=101, subject=args.subject))
     calib = calibrate_thresholds([LabelledFrame(str(k), f.image, f.lip_mask)
                                   for k, f in enumerate(train[:15])]).calibration
-    plain = Extractor(calib, adapt_lighting=False)
+    plain = Extractor(calib, adapt_lighting=False, shape_prior=None)
+    prior = Extractor(calib, adapt_lighting=False)  # the calibration's shape prior, if it kept one
     model = fit_shape_model([plain(f.image).contour for f in train], calib, n_components=3)
     fitted = Extractor(calib, adapt_lighting=False, shape_model=model)
     rng = np.random.default_rng(5)
-    scores = {(n, kind): ([], []) for n in ("column scan", "shape model") for kind in ("clean", "spiked")}
-    fit_ms = []
+    chains = [("column scan", plain)] + ([("shape prior", prior)] if calib.shape_prior is not None else []) + [
+        ("shape model", fitted)]
+    scores = {(n, kind): ([], []) for n, _ in chains for kind in ("clean", "spiked")}
+    fit_ms = {"shape prior": [], "shape model": []}
     test = generate_sequence(args.frames, seed=202, subject=args.subject)
     for f in tqdm(test, total=args.frames, unit="frame", file=sys.stderr, desc="frames", disable=None):
         for kind, img in (("clean", f.image), ("spiked", spiked(f.image, f.outline, f.lip_mask, rng))):
-            for name, ex in (("column scan", plain), ("shape model", fitted)):
+            for name, ex in chains:
                 parts: dict = {}
                 r = ex(img, timings=parts)
                 if not r.found:
                     continue
                 scores[(name, kind)][0].append(contour_error(r.contour, f.outline))
                 scores[(name, kind)][1].append(point_to_polyline_distance(r.contour, f.outline).max())
-                if "shape_fit" in parts and name == "shape model":
-                    fit_ms.append(parts["shape_fit"] * 1e3)
+                if "shape_fit" in parts and name in fit_ms:
+                    fit_ms[name].append(parts["shape_fit"] * 1e3)
     print(f"lipcap bench shapefit — synthetic subject {args.subject}, {args.frames} test frames, each also with "
-          "a lip-coloured blob touching the lower lip; model: 3 components from 40 frames of another sequence")
+          "a lip-coloured blob touching the lower lip; model: 3 components from 40 frames of another sequence; "
+          + (f"prior: {len(calib.shape_prior.std)} directions from the 15 calibration frames' mask outlines"
+             if calib.shape_prior is not None else "the calibration kept no shape prior"))
     print(f"  {'contour':<13}{'frames':<8}{'median px':>10}{'worst point p50':>17}{'p95':>8}{'max':>8}")
     out = {}
     for (name, kind), (err, worst) in scores.items():
@@ -338,7 +344,9 @@ def main_bench_shapefit(args: argparse.Namespace) -> int:
         out[f"{name}/{kind}"] = row
         print(f"  {name:<13}{kind:<8}{row['median_px']:>10.3f}{row['worst_p50_px']:>17.2f}"
               f"{row['worst_p95_px']:>8.2f}{row['worst_max_px']:>8.2f}")
-    print(f"  shape fit: median {np.median(fit_ms):.3f} ms/frame")
+    ms = {k: float(np.median(v)) for k, v in fit_ms.items() if v}
+    print("  fit: " + ", ".join(f"{k} median {v:.3f} ms/frame" for k, v in ms.items()))
     if args.json:
-        atomic_write(args.json, json.dumps({"rows": out, "shape_fit_ms": float(np.median(fit_ms))}, indent=2) + "\n")
+        atomic_write(args.json, json.dumps({"rows": out, "shape_fit_ms": ms.get("shape model"),
+                                            "shape_prior_ms": ms.get("shape prior")}, indent=2) + "\n")
     return 0

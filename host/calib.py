@@ -11,6 +11,7 @@ A JSON object::
      "classifier": {"kind": "lab-gmm", "lip": {…}, "other": {…}, "prior": …,
                     "threshold": 0.5, "smooth_sigma": 1.0},   # or null: the HSI box
      "profiles": {"points": 50, "half": 6, "search": 5, "mean": […], "inv_var": […], …},  # or null
+     "shape_prior": {"points": 50, "mean": […], "components": […], "std": […], …},  # or null
      "roi": {"x": …, "y": …, "w": …, "h": …},   # input-frame pixels
      "frame_size": [W, H],
      "mean_iou": 0.91, "n_frames": 15, "source": "…", "lipcap_version": "0.1.0"}
@@ -34,6 +35,7 @@ from lipcap.versioned_json import atomic_write, read_versioned
 from .classifier import ColourClassifier
 from .edge_profiles import EdgeProfiles
 from .lighting import LightingReference
+from .shape_prior import ShapePrior
 from .threshold import HSIThresholds
 
 FORMAT = "lipcap.threshold-calibration"
@@ -82,6 +84,11 @@ class LipCalibration:
         What the image looks like across the speaker's outline (:mod:`lipcap.host.edge_profiles`):
         each contour is moved to where it looks so. None: contours as the column scan gives them
         (the HSI box, calibrations where the profiles did not help, files from before).
+    shape_prior : ShapePrior or None
+        The calibration outlines' shapes up to a similarity (:mod:`lipcap.host.shape_prior`): edge
+        columns no such shape explains (a spike of the mask into the chin) take the fitted shape's
+        edge. None: the HSI box, fewer than 4 outlined frames, a prior that made the calibration's
+        own contours worse, files from before.
     """
 
     thresholds: HSIThresholds
@@ -92,6 +99,7 @@ class LipCalibration:
     lighting: Optional[LightingReference] = None
     classifier: Optional[ColourClassifier] = None
     profiles: Optional[EdgeProfiles] = None
+    shape_prior: Optional[ShapePrior] = None
     mean_iou: Optional[float] = None
     n_frames: int = 0
     source: str = ""

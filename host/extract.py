@@ -20,6 +20,7 @@ from .edge_profiles import fit_contour
 from .lighting import LightingCorrection
 from .regions import keep_lip_regions
 from .shape_fit import constrain_edges
+from .shape_prior import constrain_with_prior
 from .threshold import ThresholdLUT, lip_mask
 from .validate import check_bgr_image
 
@@ -144,6 +145,7 @@ def extract_contour(
     shape_model=None,
     corners="calibrated",
     profiles="calibrated",
+    shape_prior="calibrated",
 ) -> Extraction:
     """Outer lip contour of one frame.
 
@@ -187,6 +189,11 @@ def extract_contour(
         Move the contour to where the image across it looks like the speaker's outline
         (:func:`lipcap.host.edge_profiles.refine_contour`), after the shape fit; "calibrated"
         (default): the calibration's profiles, if it has any; None: not.
+    shape_prior : ShapePrior, "calibrated" or None
+        Edge columns no shape of the calibration outlines explains take the fitted shape's edge
+        (:func:`lipcap.host.shape_prior.constrain_with_prior`), after the corner step, when no
+        ``shape_model`` is given (a speaker's enrolled model, fitted on far more frames, replaces
+        it); "calibrated" (default): the calibration's prior, if it has one; None: not.
 
     Returns
     -------
@@ -197,6 +204,8 @@ def extract_contour(
         corners = calibrated_corners(calib)
     if isinstance(profiles, str):
         profiles = calib.profiles
+    if isinstance(shape_prior, str):
+        shape_prior = calib.shape_prior
     t0 = time.perf_counter()
     crop = _checked_crop(image, roi) if roi_applied else crop_roi(image, roi)
     if adjust is not None:
@@ -234,6 +243,8 @@ def extract_contour(
     if shape_model is not None:
         fit = constrain_edges(edges, shape_model)
         edges, replaced = fit.edges, fit.replaced
+    elif shape_prior is not None:
+        edges, replaced = constrain_with_prior(edges, shape_prior)
     contour = outline(edges, n_points)
     t4 = time.perf_counter()
     misfit = None
@@ -281,11 +292,14 @@ class Extractor:
     corners : callable, "calibrated" or None
         A post-step on each frame's column-scan edges (see :func:`extract_contour`); default:
         as the calibration says.
+    profiles, shape_prior : "calibrated", an object or None
+        As :func:`extract_contour` takes them; default: the calibration's.
     """
 
     def __init__(self, calib: LipCalibration, n_points: int = 200, subpixel: bool = True,
                  adapt_lighting: bool = True, lighting_tau_s: float = 0.1, local_lighting: bool = False,
-                 shape_model=None, corners="calibrated", profiles="calibrated") -> None:
+                 shape_model=None, corners="calibrated", profiles="calibrated",
+                 shape_prior="calibrated") -> None:
         if n_points < 4 or n_points % 2:
             raise InputArrayError(f"n_points must be an even number >= 4, got {n_points}")
         if shape_model is not None and shape_model.n_points != n_points:
@@ -296,6 +310,7 @@ class Extractor:
         self.shape_model = shape_model
         self.corners = calibrated_corners(calib) if isinstance(corners, str) else corners
         self.profiles = calib.profiles if isinstance(profiles, str) else profiles
+        self.shape_prior = calib.shape_prior if isinstance(shape_prior, str) else shape_prior
         self.n_points = n_points
         self.subpixel = subpixel
         self._lut = (ProbabilityLUT(calib.classifier) if calib.classifier is not None
@@ -321,7 +336,7 @@ class Extractor:
                                   "recalibrate for this camera size")
         res = extract_contour(image, self.calib, self.n_points, self.subpixel, roi_applied,
                               masker=self._lut, timings=timings, roi=roi, shape_model=self.shape_model,
-                              corners=self.corners, profiles=self.profiles,
+                              corners=self.corners, profiles=self.profiles, shape_prior=self.shape_prior,
                               adjust=None if lighting is None else (lambda crop: lighting(crop, t, self._lips)))
         if lighting is None:
             return res

@@ -126,7 +126,8 @@ class ExtractChain:
         # model, the coefficients filtered, outliers held. --independent treats every image alone.
         self.extractor = Extractor(calib, n_points=settings.points, adapt_lighting=not settings.fixed_thresholds,
                                    local_lighting=settings.local_lighting,
-                                   shape_model=None if settings.unconstrained else model)
+                                   shape_model=None if settings.unconstrained else model,
+                                   shape_prior=None if settings.unconstrained else "calibrated")
         self.tracker = (None if (settings.independent or model is None)
                         else CoefficientTracker(model.n_components, options))
         self.follower = RoiFollower(calib.roi, calib.frame_size) if settings.follow_roi else None

@@ -465,6 +465,163 @@ def strided_medians(image, boxes):
     return out, n
 
 
+
+@_jit
+def _similarity(sx, sy, tx, ty, w):
+    """Weighted least-squares similarity taking points ``s`` onto ``t``: ``(a_re, a_im, csx, csy,
+    ctx, cty)`` with ``T(z) = a (z - cs) + ct`` in complex numbers (``a = 0`` for a point-like ``s``)."""
+    sw = w.sum()
+    csx, csy = (w * sx).sum() / sw, (w * sy).sum() / sw
+    ctx, cty = (w * tx).sum() / sw, (w * ty).sum() / sw
+    num_re = num_im = den = 0.0
+    for i in range(sx.size):
+        dx, dy, ex, ey = sx[i] - csx, sy[i] - csy, tx[i] - ctx, ty[i] - cty
+        num_re += w[i] * (dx * ex + dy * ey)  # conj(d) e
+        num_im += w[i] * (dx * ey - dy * ex)
+        den += w[i] * (dx * dx + dy * dy)
+    if den <= 0.0:
+        return 0.0, 0.0, csx, csy, ctx, cty
+    return num_re / den, num_im / den, csx, csy, ctx, cty
+
+
+@_jit
+def _solve_small(a, b):
+    """``a x = b`` for a small symmetric positive definite ``a`` (Gaussian elimination, no pivoting)."""
+    n = b.size
+    a = a.copy()
+    x = b.copy()
+    for i in range(n):
+        for j in range(i + 1, n):
+            f = a[j, i] / a[i, i]
+            for q in range(i, n):
+                a[j, q] -= f * a[i, q]
+            x[j] -= f * x[i]
+    for i in range(n - 1, -1, -1):
+        for q in range(i + 1, n):
+            x[i] -= a[i, q] * x[q]
+        x[i] /= a[i, i]
+    return x
+
+
+@_jit
+def prior_shape(x, top, bottom, left, right, mean, components, std, clip_sd, k, min_px, floor0, shrink,
+                rounds):
+    """The loop of :func:`lipcap.host.shape_prior.fit_shape`: the prior's shape nearest measured
+    edges up to a similarity, places looking straight up or down to the edge in their column,
+    places beyond ``max(floor, k × 1.4826 × MAD)`` without weight in the next round (the floor
+    ``floor0 × shrink^round``, at least ``min_px``).
+
+    Parameters
+    ----------
+    x, top, bottom : ndarray, shape (C,), float64
+        Measured edges; ``x`` increasing.
+    left, right : ndarray, shape (2,), float64
+        The mouth corners.
+    mean : ndarray, shape (2M,)
+    components : ndarray, shape (n, 2M)
+    std : ndarray, shape (n,)
+    clip_sd, k, min_px, floor0, shrink : float
+    rounds : int
+
+    Returns
+    -------
+    zx, zy : ndarray, shape (M,)
+        The fitted shape in the edges' frame.
+    w : ndarray, shape (M,)
+        The places' weights (1 or 0) in the last round.
+    """
+    c = x.size
+    m = mean.size // 2
+    half = m // 2
+    nc = components.shape[0]
+    xs = np.empty(2 * c + 3)
+    ys = np.empty(2 * c + 3)
+    xs[0], ys[0] = left[0], left[1]
+    for i in range(c):
+        xs[1 + i], ys[1 + i] = x[i], top[i]
+        xs[c + 2 + i], ys[c + 2 + i] = x[c - 1 - i], bottom[c - 1 - i]
+    xs[c + 1], ys[c + 1] = right[0], right[1]
+    xs[2 * c + 2], ys[2 * c + 2] = left[0], left[1]
+    start = resample_loop(xs, ys, c + 1, half)  # the first targets: the measured outline by arc length
+    tx = start[:, 0].copy()
+    ty = start[:, 1].copy()
+    w = np.ones(m)
+    shape = mean.copy()
+    zx = np.empty(m)
+    zy = np.empty(m)
+    wd = np.empty(2 * m)
+    d = np.empty(2 * m)
+    for rnd in range(rounds):
+        sx, sy = shape[0::2].copy(), shape[1::2].copy()
+        are, aim, csx, csy, ctx, cty = _similarity(sx, sy, tx, ty, w)
+        mag = are * are + aim * aim
+        if nc > 0 and mag > 0.0:
+            for i in range(m):  # the targets taken back into the prior's frame: (t - ct) / a + cs
+                ex, ey = tx[i] - ctx, ty[i] - cty
+                d[2 * i] = (ex * are + ey * aim) / mag + csx - mean[2 * i]
+                d[2 * i + 1] = (ey * are - ex * aim) / mag + csy - mean[2 * i + 1]
+                wd[2 * i] = w[i]
+                wd[2 * i + 1] = w[i]
+            uw = components * wd
+            a = uw @ components.T
+            for i in range(nc):
+                a[i, i] += 1e-9
+            b = _solve_small(a, uw @ d)
+            for i in range(nc):
+                b[i] = min(max(b[i], -clip_sd * std[i]), clip_sd * std[i])
+            shape = mean + components.T @ b
+            sx, sy = shape[0::2].copy(), shape[1::2].copy()
+            are, aim, csx, csy, ctx, cty = _similarity(sx, sy, tx, ty, w)
+        for i in range(m):
+            dx, dy = sx[i] - csx, sy[i] - csy
+            zx[i] = are * dx - aim * dy + ctx
+            zy[i] = aim * dx + are * dy + cty
+        # New targets: straight above / below each place, in the column it sits over.
+        for i in range(m):
+            xi = min(max(zx[i], x[0]), x[c - 1])
+            tx[i] = zx[i]
+            if 0 < i < half:
+                ty[i] = np.interp(xi, x, top)
+            elif i > half:
+                ty[i] = np.interp(xi, x, bottom)
+        tx[0], ty[0] = left[0], left[1]
+        tx[half], ty[half] = right[0], right[1]
+        r = np.sqrt((tx - zx) ** 2 + (ty - zy) ** 2)
+        scale = 1.4826 * np.median(np.abs(r - np.median(r)))
+        limit = max(max(min_px, floor0 * shrink ** rnd), k * scale)
+        count = 0
+        for i in range(m):
+            w[i] = 1.0 if r[i] <= limit else 0.0
+            count += r[i] <= limit
+        if count < max(4, m // 4):
+            w[:] = 1.0  # no consensus to trust: a plain fit
+    return zx, zy, w
+
+
+@_jit
+def prior_replace(x, top, bottom, zx, zy, k, min_px):
+    """Edge columns beyond ``max(min_px, k × 1.4826 × MAD)`` of a fitted shape ``(zx, zy)`` (M,)
+    take its edge: ``(top, bottom, replaced)``, the inputs themselves when none is replaced."""
+    c = x.size
+    half = zx.size // 2
+    lx = np.empty(half + 1)
+    ly = np.empty(half + 1)
+    lx[:half] = zx[half:]
+    ly[:half] = zy[half:]
+    lx[half], ly[half] = zx[0], zy[0]
+    predicted = np.concatenate((_model_edge(zx[: half + 1].copy(), zy[: half + 1].copy(), x),
+                                _model_edge(lx, ly, x)))
+    measured = np.concatenate((top, bottom))
+    resid = measured - predicted
+    scale = 1.4826 * np.median(np.abs(resid - np.median(resid)))
+    limit = max(min_px, k * scale)
+    out = np.abs(resid) > limit
+    n = int(out.sum())
+    if n == 0:
+        return top, bottom, 0
+    current = np.where(out, predicted, measured)
+    return current[:c].copy(), current[c:].copy(), n
+
 _warm = False
 
 
@@ -655,4 +812,11 @@ def warm_up() -> None:
     profile_search(np.zeros((4, 7, 3), np.float32), np.zeros((4, 3, 3), np.float32),
                    np.ones((3, 3), np.float32), 2)
     monotone_halves(loop)
+    c = np.arange(1.0, 11.0)
+    prior = [np.linspace(-0.3, 0.3, 16), np.eye(16)[:2].copy(), np.ones(2)]
+    for a in prior:
+        a.setflags(write=False)  # as ShapePrior.arrays are
+    zx, zy, _ = prior_shape(c, 5.0 - np.sin(c / 3.5), 5.0 + np.sin(c / 3.5), np.array([0.0, 5.0]),
+                            np.array([11.0, 5.0]), *prior, 3.0, 3.0, 2.0, 8.0, 0.6, 2)
+    prior_replace(c, 5.0 - np.sin(c / 3.5), 5.0 + np.sin(c / 3.5), zx, zy, 3.0, 2.0)
     _warm = True

@@ -141,7 +141,8 @@ def main_run(args: argparse.Namespace) -> int:
                           f"(mapping files written before identities became machine-independent need it too)")
     osc = RunOsc(args, load_expressions(args, mapping))  # refuses bad --osc options before anything opens
     extractor = Extractor(calib, n_points=model.n_points, adapt_lighting=not args.fixed_thresholds,
-                          local_lighting=args.local_lighting, shape_model=None if args.unconstrained else model)
+                          local_lighting=args.local_lighting, shape_model=None if args.unconstrained else model,
+                          shape_prior=None if args.unconstrained else "calibrated")
     if extractor.lighting is None and not args.fixed_thresholds:
         print(f"lipcap run: {args.calib} has no lighting reference (written before lighting adaptation); "
               "thresholds stay fixed — recalibrate to follow lighting changes", file=sys.stderr)

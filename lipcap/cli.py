@@ -56,8 +56,8 @@ def _add_extract(sub: argparse._SubParsersAction) -> None:
                    "lipcap/host/lighting.py). Off by default: on real footage with a moving head it "
                    "flags good frames as uncorrectable")
     p.add_argument("--unconstrained", action="store_true",
-                   help="with --model: keep the column scan's contour as is (no shape-model repair of "
-                   "edge columns the model cannot explain, see lipcap/host/shape_fit.py)")
+                   help="keep the column scan's contour as is: no repair of edge columns that --model "
+                   "or the calibration's shape prior cannot explain (lipcap/host/shape_fit.py, shape_prior.py)")
     p.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP)
     p.add_argument("--tracker", metavar="KEY=VALUE,…", help=TRACKER_HELP)
     p.set_defaults(func=_run("lipcap.host.extract_cli", "main_extract"))
@@ -298,9 +298,10 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
     a.set_defaults(func=_run("lipcap.host.bench", "main_bench_accuracy"))
     sf = bsub.add_parser(
-        "shapefit", help="contours with and without the lip shape model, clean and with a spike",
+        "shapefit", help="contours with and without the shape prior and the lip model, clean and with a spike",
         description="Synthetic frames, each also with a lip-coloured blob touching the lower lip: contour "
-        "error and worst point from the column scan alone and constrained by a 3-component lip model.")
+        "error and worst point from the column scan alone, constrained by the calibration's shape prior "
+        "(lipcap/host/shape_prior.py) and by a 3-component lip model.")
     sf.add_argument("--frames", type=argtypes.count, default=60, help="test frames (default 60)")
     sf.add_argument("--subject", type=argtypes.seed, default=3, help="synthetic speaker (default 3)")
     sf.add_argument("--json", type=OutputFile, help="also write the figures as JSON here")
@@ -656,8 +657,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    "lipcap/host/lighting.py). Off by default: on real footage with a moving head it "
                    "flags good frames as uncorrectable")
     p.add_argument("--unconstrained", action="store_true",
-                   help="keep the column scan's contour as is (no shape-model repair of edge columns "
-                   "the lip model cannot explain, see lipcap/host/shape_fit.py)")
+                   help="keep the column scan's contour as is: no repair of edge columns that the lip "
+                   "model or the calibration's shape prior cannot explain (lipcap/host/shape_fit.py, "
+                   "shape_prior.py)")
     p.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP + " (sim: sources)")
     o = p.add_argument_group("OSC output (VRCFaceTracking/VRChat, VMC, Project Babble; lipcap/link/osc_out.py)")
     o.add_argument("--osc", action="append", metavar="FORMAT@HOST:PORT",

@@ -87,6 +87,8 @@ def test_cli_auto_calibration_writes_masks_and_report(tmp_path, frames):
     assert "confidence" in r.stdout
     # The edge-profile decision is reported with the errors it was made on.
     assert re.search(r"edge profiles: (kept|left out \(too little gain\)): the frames' contours [0-9.]+ px", r.stdout)
+    assert re.search(r"shape prior: (kept \(\d shape directions from \d+ outlines\)|left out \(it moved the "
+                     r"contours away from their outlines\)): the frames' contours [0-9.]+ px", r.stdout)
     calib = json.loads(out.read_text())
     assert calib["mean_iou"] > 0.85
     written = sorted((tmp_path / "masks").glob("*.png"))

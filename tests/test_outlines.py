@@ -144,4 +144,7 @@ def test_calibrate_thresholds_from_outlines(outlined, tmp_path, capsys):
     assert mean_iou > 0.85
     assert "edge profiles:" in captured.out
     calib = LipCalibration.load(out)
+    # Eight outlines, one of them out at a time: the prior is tried on them and its verdict printed.
+    verdict = "kept" if calib.shape_prior is not None else "left out"
+    assert f"shape prior: {verdict}" in captured.out
     assert calib.roi.w > 0 and calib.roi.h > 0

@@ -17,7 +17,7 @@ def setup():
     train = list(generate_sequence(30, seed=101, subject=3))
     calib = calibrate_thresholds([LabelledFrame(str(k), f.image, f.lip_mask)
                                   for k, f in enumerate(train[:12])]).calibration
-    plain = Extractor(calib, adapt_lighting=False)
+    plain = Extractor(calib, adapt_lighting=False, shape_prior=None)  # the column scan as it is
     model = fit_shape_model([plain(f.image).contour for f in train], calib, n_components=3)
     return calib, plain, Extractor(calib, adapt_lighting=False, shape_model=model), model
 

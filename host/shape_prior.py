@@ -1,0 +1,255 @@
+"""A lip shape prior learnt from the calibration outlines: spikes the speaker's mouths cannot make are cut.
+
+Before a speaker is enrolled there is no shape model (:mod:`lipcap.host.shape_model`, fitted on
+hundreds of the speaker's own contours, in pixels). Calibration has a handful of outlines (clicked
+or the outlines of painted masks), too few for a model in pixels once the head turns or the rig
+sits a little nearer: shapes are compared up to a **similarity** (shift, rotation, scale) instead,
+as an active shape model does (Cootes et al.):
+
+1. **Learning** (:func:`fit_shape_prior`). Each outline is resampled to ``points`` places (half
+   along each lip, :func:`lipcap.host.edge_profiles.resample_halves`), centred on its centroid and
+   scaled to unit size (root of the summed squared coordinates); the shapes are rotated onto their
+   mean in turn until the mean settles (generalised Procrustes analysis). The prior keeps the mean
+   and the first principal directions of the aligned shapes with their standard deviations.
+2. **Fitting** (:func:`constrain_with_prior`, each frame, after the column scan and the corner
+   step). The measured edges' outline is resampled to the prior's places; the similarity that
+   brings the prior's shape onto it and the shape coefficients (clipped to ``±clip_sd`` standard
+   deviations) are found in turn; the fitted shape is put back in the frame. As in
+   :func:`lipcap.host.shape_fit.constrain_edges`, each column's vertical residual between the
+   measured edge and the fitted shape's edge is taken; columns beyond
+   ``max(min_outlier_px, k × 1.4826 × MAD)`` take the fitted edge and the fit is repeated without
+   their pull. Every other column keeps its measured sub-pixel edge: the prior is far smoother
+   than a lip. Columns are replaced only beyond ``min_outlier_px`` (2 px): closer, the prior of a
+   dozen outlines is no better than the scan (on sharp synthetic frames a 1 px floor moved the
+   calibration's own contours 16 % further from their outlines).
+
+A spike is cut when the lip around it outvotes it: on a lens-shaped test mouth 80 px wide, a
+spike 15 px deep is cut over up to 12-15 columns; over 20 (a quarter of the lower lip) the fit is
+torn between lip and spike and the lower lip comes out a few pixels off. What a mask misses over
+most of a lip is not recovered either: that is the classifier's part.
+
+Coordinates: ``x`` = column, ``y`` = row, pixel centres at integers; the prior itself has no
+units (shapes of unit size), so it holds in any frame the edges are given in.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, replace
+from typing import Sequence
+
+import numpy as np
+
+from lipcap.errors import DatasetError
+
+from . import kernels
+from .contour import LipEdges
+from .edge_profiles import resample_halves
+
+
+#: Places within this of the fit count in the next round (px), the floor shrinking round by round
+#: to ``min_outlier_px``: the first rounds cut only gross spikes, whose pull is then gone before
+#: the places a spike moved a pixel or two off (often the corners) are judged. A tight floor from
+#: the start took their say away for good and the fit, free there, drifted on clean columns.
+FIT_FLOOR_PX, FIT_FLOOR_SHRINK = 8.0, 0.6
+
+
+@dataclass(frozen=True)
+class ShapePrior:
+    """A similarity-free lip shape model of a few calibration outlines (module docstring).
+
+    Attributes
+    ----------
+    points : int
+        Places round the mouth, M (even; point 0 the left corner, M/2 the right one).
+    mean : tuple of 2M floats
+        Mean aligned shape ``[x0, y0, x1, y1, …]``: centroid 0, unit size.
+    components : tuple of n × 2M floats
+        Orthonormal principal directions of the aligned shapes (n may be 0: the mean shape alone).
+    std : tuple of n floats
+        Each direction's standard deviation over the outlines, > 0.
+    n_frames : int
+        Outlines it was learnt from.
+    clip_sd : float
+        Coefficients are held within this many standard deviations.
+    k, min_outlier_px : float
+        A column is an outlier beyond ``max(min_outlier_px, k × robust SD)`` of the fitted edge.
+    rounds : int
+        Target → weights → pose → shape rounds of the robust fit.
+    """
+
+    points: int
+    mean: tuple[float, ...]
+    components: tuple[float, ...]
+    std: tuple[float, ...]
+    n_frames: int
+    clip_sd: float = 3.0
+    k: float = 3.0
+    min_outlier_px: float = 2.0
+    rounds: int = 6
+
+    def __post_init__(self) -> None:
+        for name in ("points", "n_frames", "rounds"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ValueError(f"{name} must be an integer, got {v!r}")
+        if self.points < 6 or self.points % 2:
+            raise ValueError(f"points must be an even number >= 6, got {self.points}")
+        if not (1 <= self.rounds <= 20):
+            raise ValueError(f"rounds must be within 1..20, got {self.rounds}")
+        for name in ("clip_sd", "k", "min_outlier_px"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        m2 = 2 * self.points
+        n = len(self.std)
+        if len(self.mean) != m2 or len(self.components) != n * m2:
+            raise ValueError(f"a prior of {self.points} places and {n} components needs {m2} means and "
+                             f"{n * m2} component values, got {len(self.mean)} and {len(self.components)}")
+        mean, comp, std = self.arrays
+        if not (np.isfinite(mean).all() and np.isfinite(comp).all() and np.isfinite(std).all()):
+            raise ValueError("prior values must be finite")
+        if (std <= 0).any():
+            raise ValueError("component standard deviations must be > 0")
+        if abs(float(mean @ mean) - 1.0) > 1e-3:
+            raise ValueError("the prior's mean shape must have unit size")
+        if n and not np.allclose(comp @ comp.T, np.eye(n), atol=1e-3):
+            raise ValueError("the prior's components must be orthonormal")
+
+    @functools.cached_property
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(mean (2M,), components (n, 2M), std (n,))`` as float64 arrays, made once."""
+        m2 = 2 * self.points
+        mean = np.asarray(self.mean, np.float64)
+        comp = np.asarray(self.components, np.float64).reshape(len(self.std), m2)
+        std = np.asarray(self.std, np.float64)
+        for a in (mean, comp, std):
+            a.setflags(write=False)
+        return mean, comp, std
+
+
+def _as_complex(shape: np.ndarray) -> np.ndarray:
+    return shape[:, 0] + 1j * shape[:, 1]
+
+
+def _unit(z: np.ndarray) -> np.ndarray:
+    z = z - z.mean()
+    return z / math.sqrt(float(np.vdot(z, z).real))
+
+
+def _rotate_onto(z: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Centred unit shape ``z`` rotated (not scaled) onto centred ``ref`` in the least-squares sense."""
+    a = np.vdot(z, ref)  # Σ conj(z) ref
+    return z * (a / abs(a)) if abs(a) > 0 else z
+
+
+def fit_shape_prior(outlines: Sequence[np.ndarray], points: int = 50, n_components: int = 2) -> ShapePrior:
+    """Learn a :class:`ShapePrior` from lip outlines (module docstring).
+
+    Parameters
+    ----------
+    outlines : sequence of ndarray, each (N_i, 2) float
+        Outer lip outlines ``(x, y)`` in :func:`~lipcap.host.contour.outer_contour`'s order (point 0
+        the left corner, N_i/2 the right one, the upper lip first), any pixel frame each.
+    points : int
+        Places M (even, >= 6).
+    n_components : int
+        Principal directions kept at most; fewer when the outlines cannot support them (each
+        needs two outlines beyond the first, and a direction whose deviation is nil is dropped).
+
+    Raises
+    ------
+    DatasetError
+        With fewer than 3 outlines, or one that encloses no area.
+    """
+    outlines = list(outlines)
+    if len(outlines) < 3:
+        raise DatasetError(f"a shape prior needs at least 3 outlines, got {len(outlines)}")
+    shapes = []
+    for i, o in enumerate(outlines):
+        z = _as_complex(resample_halves(o, points))
+        z = z - z.mean()
+        if float(np.vdot(z, z).real) < 1e-6:
+            raise DatasetError(f"outline {i} encloses no area: it cannot teach a shape")
+        shapes.append(z / math.sqrt(float(np.vdot(z, z).real)))
+    ref = shapes[0]
+    for _ in range(20):
+        aligned = [_rotate_onto(z, ref) for z in shapes]
+        new = _rotate_onto(_unit(np.mean(aligned, axis=0)), shapes[0])
+        done = float(np.abs(new - ref).max()) < 1e-9
+        ref = new
+        if done:
+            break
+    x = np.array([np.column_stack([z.real, z.imag]).ravel() for z in aligned])
+    mean = np.column_stack([ref.real, ref.imag]).ravel()
+    d = x - mean
+    n = max(0, min(int(n_components), len(outlines) - 2))
+    if n:
+        _, s, vt = np.linalg.svd(d, full_matrices=False)
+        std = s[:n] / math.sqrt(len(outlines) - 1)
+        keep = std > 1e-9
+        comp, std = vt[:n][keep], std[keep]
+        for r in comp:  # sign convention of the shape model: largest-magnitude entry positive
+            if r[np.argmax(np.abs(r))] < 0:
+                r *= -1
+    else:
+        comp, std = np.zeros((0, mean.size)), np.zeros(0)
+    return ShapePrior(points, tuple(float(v) for v in mean), tuple(float(v) for v in comp.ravel()),
+                      tuple(float(v) for v in std), len(outlines))
+
+
+def fit_shape(edges: LipEdges, prior: ShapePrior) -> tuple[np.ndarray, np.ndarray]:
+    """The prior's shape nearest the measured edges up to a similarity, robustly.
+
+    Each place of the current fit looks straight up or down to the measured edge in its column
+    (its target; the two corner places take the measured corners). A spike then pulls only the
+    few places above its columns, not half the lip as arc-length correspondences would. Places
+    whose target lies beyond ``max(floor, k × 1.4826 × MAD)`` of the fit have no weight in the
+    next round's pose and shape, the floor shrinking from ``FIT_FLOOR_PX`` to ``min_outlier_px``.
+
+    Parameters
+    ----------
+    edges : LipEdges
+        Measured edges, any pixel frame.
+    prior : ShapePrior
+
+    Returns
+    -------
+    shape : ndarray, shape (M, 2)
+        The fitted shape in the edges' frame, point 0 the left corner, M/2 the right one.
+    weights : ndarray, shape (M,)
+        1 for the places that counted in the last round, 0 for the outliers.
+    """
+    mean, comp, std = prior.arrays
+    zx, zy, w = kernels.prior_shape(
+        np.ascontiguousarray(edges.x, np.float64), np.ascontiguousarray(edges.top, np.float64),
+        np.ascontiguousarray(edges.bottom, np.float64), np.asarray(edges.left, np.float64),
+        np.asarray(edges.right, np.float64), mean, comp, std, float(prior.clip_sd), float(prior.k),
+        float(prior.min_outlier_px), FIT_FLOOR_PX, FIT_FLOOR_SHRINK, prior.rounds)
+    return np.column_stack([zx, zy]), w
+
+
+def constrain_with_prior(edges: LipEdges, prior: ShapePrior) -> tuple[LipEdges, int]:
+    """Replace the edge columns the prior cannot explain (module docstring).
+
+    Parameters
+    ----------
+    edges : LipEdges
+        Measured edges, any pixel frame.
+    prior : ShapePrior
+
+    Returns
+    -------
+    edges : LipEdges
+        With outlier columns taken from the fitted shape (the input itself when none was).
+    replaced : int
+        Columns replaced, upper and lower edges counted apart.
+    """
+    shape, _ = fit_shape(edges, prior)
+    top, bottom, replaced = kernels.prior_replace(
+        np.ascontiguousarray(edges.x, np.float64), np.ascontiguousarray(edges.top, np.float64),
+        np.ascontiguousarray(edges.bottom, np.float64), np.ascontiguousarray(shape[:, 0]),
+        np.ascontiguousarray(shape[:, 1]), float(prior.k), float(prior.min_outlier_px))
+    if replaced == 0:
+        return edges, 0
+    return replace(edges, top=top, bottom=bottom), int(replaced)

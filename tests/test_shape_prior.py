@@ -1,0 +1,172 @@
+"""The calibration outlines' shape prior: shapes up to a similarity; spikes cut, clean columns kept."""
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
+from lipcap.errors import DatasetError, FileFormatError
+from lipcap.hil_sim.synth import generate_sequence
+from lipcap.host.calib import LipCalibration
+from lipcap.host.contour import LipEdges
+from lipcap.host.extract import Extractor
+from lipcap.host.metrics import contour_error, point_to_polyline_distance
+from lipcap.host.shape_prior import constrain_with_prior, fit_shape, fit_shape_prior
+
+from test_shape_fit import _spiked
+
+
+def _lens(upper: float, lower: float, w: float = 60.0, n: int = 200) -> np.ndarray:
+    """A mouth of two arcs, (n, 2) in outer_contour's order, corners at (∓w/2, 0), y down."""
+    h = n // 2
+    t = np.linspace(-1, 1, h + 1)
+    up = np.column_stack([t * w / 2, -upper * (1 - t ** 2)])
+    lo = np.column_stack([t[::-1] * w / 2, lower * (1 - t[::-1] ** 2)])
+    return np.vstack([up, lo[1:-1]])
+
+
+def _pose(c: np.ndarray, scale: float, angle: float, shift) -> np.ndarray:
+    r = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+    return scale * c @ r.T + np.asarray(shift, float)
+
+
+def _edges(upper_fn, lower_fn, x0: int, x1: int) -> LipEdges:
+    x = np.arange(x0, x1 + 1, dtype=float)
+    return LipEdges(x, upper_fn(x), lower_fn(x), np.array([x0 - 0.5, upper_fn(np.array([x0 - 0.5]))[0]]),
+                    np.array([x1 + 0.5, upper_fn(np.array([x1 + 0.5]))[0]]))
+
+
+def _lens_edges(cx=160.0, cy=120.0, w=80.0, upper=14.0, lower=18.0):
+    def u(x):
+        return cy - upper * (1 - ((x - cx) / (w / 2)) ** 2)
+
+    def lo(x):
+        return cy + lower * (1 - ((x - cx) / (w / 2)) ** 2)
+    return _edges(u, lo, int(cx - w / 2) + 1, int(cx + w / 2) - 1)
+
+
+@pytest.fixture(scope="module")
+def family_prior():
+    rng = np.random.default_rng(5)
+    outlines = [_pose(_lens(rng.uniform(8, 16), rng.uniform(12, 24)), rng.uniform(0.8, 1.3),
+                      rng.uniform(-0.15, 0.15), rng.uniform(50, 200, 2)) for _ in range(8)]
+    return fit_shape_prior(outlines)
+
+
+def _edges_of(contour: np.ndarray) -> LipEdges:
+    """Column edges of a contour in outer_contour's order (each lip a function of x)."""
+    h = contour.shape[0] // 2
+    up = contour[: h + 1]
+    lo = np.vstack([contour[h:], contour[:1]])[::-1]
+    x = np.arange(math.ceil(contour[:, 0].min() + 0.5), math.floor(contour[:, 0].max() - 0.5) + 1, dtype=float)
+    return LipEdges(x, np.interp(x, up[:, 0], up[:, 1]), np.interp(x, lo[:, 0], lo[:, 1]), contour[0], contour[h])
+
+
+def test_one_shape_in_any_pose_is_recovered():
+    base = _lens(10, 16)
+    prior = fit_shape_prior([_pose(base, s, a, (t, 2 * t)) for s, a, t in ((1, 0, 0), (1.2, 0.1, 30),
+                                                                           (0.9, -0.2, 70), (1.1, 0.3, 5))])
+    assert prior.std == ()  # every outline the same shape: nothing varies up to a similarity
+    target = _pose(base, 1.37, -0.12, (120.0, 80.0))
+    shape, weights = fit_shape(_edges_of(target), prior)
+    assert point_to_polyline_distance(shape, target).max() < 0.1  # px, on a mouth 82 px wide
+    assert weights.all()
+
+
+def test_a_new_shape_of_the_family_is_fitted_closely(family_prior):
+    target = _pose(_lens(12, 20), 1.1, 0.05, (160.0, 120.0))
+    shape, _ = fit_shape(_edges_of(target), family_prior)
+    assert contour_error(shape, target) < 0.3  # px: two directions of a nonlinear family
+
+
+def test_the_prior_has_unit_mean_and_orthonormal_directions(family_prior):
+    mean, comp, std = family_prior.arrays
+    assert abs(mean @ mean - 1) < 1e-9
+    assert comp.shape == (2, 2 * family_prior.points)
+    assert np.allclose(comp @ comp.T, np.eye(2), atol=1e-9)
+    assert (std > 0).all() and std[0] >= std[1]
+    assert family_prior.n_frames == 8
+
+
+def test_clean_edges_are_left_as_measured(family_prior):
+    edges = _lens_edges()
+    out, replaced = constrain_with_prior(edges, family_prior)
+    assert replaced == 0 and out is edges
+
+
+# A narrow spike, and one over a seventh of the mouth's width. (At a quarter, 20 columns 15 px deep, the
+# lower lip is as much spike as lip and the fit is torn between them: see the module docstring.)
+@pytest.mark.parametrize("width", [5, 12])
+def test_a_spike_is_cut_and_the_other_columns_keep_their_edges(family_prior, width):
+    clean = _lens_edges(cx=150.0, cy=110.0, w=80.0, upper=12.0, lower=17.0)
+    bottom = clean.bottom.copy()
+    at = slice(40, 40 + width)
+    bottom[at] += 15.0  # the mask leaking into the chin
+    spiked = replace(clean, bottom=bottom)
+    out, replaced = constrain_with_prior(spiked, family_prior)
+    assert replaced == width
+    assert np.abs(out.bottom[at] - clean.bottom[at]).max() < 1.0  # back on the lip, not 15 px off
+    kept = np.ones(clean.x.size, bool)
+    kept[at] = False
+    # Every clean column keeps its measured (sub-pixel) edge: copied, not recomputed.
+    assert np.array_equal(out.bottom[kept], spiked.bottom[kept]) and np.array_equal(out.top, clean.top)
+
+
+def test_calibration_learns_a_prior_that_cuts_a_spike_into_the_chin():
+    train = list(generate_sequence(12, seed=101, subject=3))
+    result = calibrate_thresholds([LabelledFrame(str(k), f.image, f.lip_mask) for k, f in enumerate(train)])
+    calib = result.calibration
+    assert calib.shape_prior is not None and calib.shape_prior.n_frames == 12
+    plain_err, prior_err = result.shape_prior_error_px
+    assert prior_err <= plain_err * 1.02 + 0.01  # the keep rule held
+    with_prior, without = Extractor(calib, adapt_lighting=False), Extractor(calib, adapt_lighting=False,
+                                                                         shape_prior=None)
+    worst_with, worst_without, err_with, err_without = [], [], [], []
+    for f in generate_sequence(6, seed=202, subject=3):
+        img = _spiked(f)
+        a, b = without(img), with_prior(img)
+        worst_without.append(point_to_polyline_distance(a.contour, f.outline).max())
+        worst_with.append(point_to_polyline_distance(b.contour, f.outline).max())
+        err_with.append(contour_error(with_prior(f.image).contour, f.outline))
+        err_without.append(contour_error(without(f.image).contour, f.outline))
+    assert min(worst_without) > 2.0  # the blob really makes a spike …
+    assert np.median(worst_with) < 0.5 * np.median(worst_without)  # … that no calibration shape makes
+    assert np.median(err_with) <= np.median(err_without) + 0.03  # clean frames keep their accuracy
+
+
+def test_the_prior_survives_the_calibration_file(tmp_path, family_prior):
+    calib = calibrate_thresholds([LabelledFrame(str(k), f.image, f.lip_mask)
+                                  for k, f in enumerate(generate_sequence(3, seed=7))]).calibration
+    assert calib.shape_prior is None  # three frames: too few to leave one out
+    calib = replace(calib, shape_prior=family_prior)
+    path = tmp_path / "calib.json"
+    calib.save(path)
+    assert LipCalibration.load(path).shape_prior == family_prior
+    data = json.loads(path.read_text())
+    data["shape_prior"]["stdev"] = data["shape_prior"].pop("std")
+    path.write_text(json.dumps(data))
+    with pytest.raises(FileFormatError, match="stdev"):
+        LipCalibration.load(path)
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(points=7), "even"),
+    (dict(mean=(0.0,) * 100), "unit size"),
+    (dict(std=(1.0, -1.0)), "> 0"),
+    (dict(components=(0.0,) * 200), "orthonormal"),
+    (dict(std=(1.0,)), "needs"),
+    (dict(k=float("nan")), "finite"),
+    (dict(rounds=0), "rounds"),
+])
+def test_a_malformed_prior_is_refused(family_prior, change, message):
+    with pytest.raises(ValueError, match=message):
+        replace(family_prior, **change)
+
+
+def test_too_few_or_empty_outlines_are_refused():
+    with pytest.raises(DatasetError, match="at least 3"):
+        fit_shape_prior([_lens(10, 15), _lens(11, 15)])
+    with pytest.raises(DatasetError, match="no area"):
+        fit_shape_prior([_lens(10, 15), _lens(11, 15), np.zeros((20, 2))])
