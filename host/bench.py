@@ -160,13 +160,20 @@ def _bench_real(repeat: int, cache) -> dict:
     from lipcap.calibration.thresholds import calibrate_thresholds
     from lipcap.hil_sim.footage import by_placement, fetch_clip, labelled_frames, load_annotations, read_video
 
+    from .shape_prior import fit_shape_prior
+
     frames = read_video(fetch_clip(Path(cache) if cache else None))
     anns = by_placement(load_annotations())["closed"]
-    calib = calibrate_thresholds(list(labelled_frames(frames, anns).values()), margin=_REAL_MARGIN).calibration
-    plain = Extractor(calib)
+    labelled = list(labelled_frames(frames, anns).values())
+    calib = calibrate_thresholds(labelled, margin=_REAL_MARGIN).calibration
+    plain = Extractor(calib, shape_prior=None)
     contours = [r.contour for r in (plain(f) for f in frames) if r.found]
     model = fit_shape_model(np.stack(contours), calib, n_components=3)
+    # With this wide ROI the calibration may leave its prior out; timed all the same (as the
+    # calibrations of the evaluation's narrower ROIs keep it), learnt from the same outlines.
+    prior = calib.shape_prior or fit_shape_prior([f.outline for f in labelled])
     chains = {"classifier + gains + contour + shape fit": Extractor(calib, shape_model=model),
+              "classifier + gains + contour + shape prior": Extractor(calib, shape_prior=prior),
               "classifier + gains + contour": plain,
               "classifier + local lighting + contour + shape fit": Extractor(calib, shape_model=model,
                                                                               local_lighting=True)}
@@ -195,9 +202,10 @@ def _bench_real(repeat: int, cache) -> dict:
            "chains": {}}
     for name in chains:
         t = np.asarray(times[name]) * 1e3
-        # Without a model the "shape_fit" span holds only the outline's resampling.
-        label = (lambda k: k) if chains[name].shape_model is not None else (
-            lambda k: "outline" if k == "shape_fit" else k)
+        # Without a model the "shape_fit" span holds the prior's fit, or only the outline's resampling.
+        span = ("shape_fit" if chains[name].shape_model is not None
+                else "shape_prior" if chains[name].shape_prior is not None else "outline")
+        label = (lambda k, span=span: span if k == "shape_fit" else k)
         st = {label(k): round(float(np.median(v)) * 1e3, 3) for k, v in stages[name].items()}
         out["chains"][name] = {"median_ms": round(float(np.median(t)), 4),
                                "p99_ms": round(float(np.percentile(t, 99)), 4), "stages_ms": st}
