@@ -83,7 +83,9 @@ class ShapePrior:
     components: tuple[float, ...]
     std: tuple[float, ...]
     n_frames: int
-    clip_sd: float = 3.0
+    # ±5, not the usual ±3: a dozen outlines underestimate a speaker's range, and held to ±3 a wide
+    # opening beyond them lost its middle columns to a less open shape (the demo's dog r 0.991 → 0.986).
+    clip_sd: float = 5.0
     k: float = 3.0
     min_outlier_px: float = 2.0
     rounds: int = 6
