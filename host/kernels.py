@@ -601,7 +601,8 @@ def prior_shape(x, top, bottom, left, right, mean, components, std, clip_sd, k, 
 @_jit
 def prior_replace(x, top, bottom, zx, zy, k, min_px):
     """Edge columns beyond ``max(min_px, k × 1.4826 × MAD)`` of a fitted shape ``(zx, zy)`` (M,)
-    take its edge: ``(top, bottom, replaced)``, the inputs themselves when none is replaced."""
+    take its edge, held at the other lip's edge where it would cross it: ``(top, bottom,
+    replaced)``, the inputs themselves when none is replaced."""
     c = x.size
     half = zx.size // 2
     lx = np.empty(half + 1)
@@ -620,7 +621,16 @@ def prior_replace(x, top, bottom, zx, zy, k, min_px):
     if n == 0:
         return top, bottom, 0
     current = np.where(out, predicted, measured)
-    return current[:c].copy(), current[c:].copy(), n
+    top, bottom = current[:c].copy(), current[c:].copy()
+    for i in range(c):  # a replaced edge must not cross the other lip's (a flat lip beyond the prior)
+        if top[i] > bottom[i]:
+            if out[i] and out[c + i]:
+                top[i] = bottom[i] = 0.5 * (top[i] + bottom[i])
+            elif out[i]:
+                top[i] = bottom[i]
+            elif out[c + i]:
+                bottom[i] = top[i]
+    return top, bottom, n
 
 _warm = False
 

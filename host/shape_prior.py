@@ -9,19 +9,24 @@ as an active shape model does (Cootes et al.):
 1. **Learning** (:func:`fit_shape_prior`). Each outline is resampled to ``points`` places (half
    along each lip, :func:`lipcap.host.edge_profiles.resample_halves`), centred on its centroid and
    scaled to unit size (root of the summed squared coordinates); the shapes are rotated onto their
-   mean in turn until the mean settles (generalised Procrustes analysis). The prior keeps the mean
-   and the first principal directions of the aligned shapes with their standard deviations.
+   mean in turn until the mean settles (generalised Procrustes analysis). The aligned shapes are
+   projected into the tangent plane at the mean and centred there; the prior keeps the mean and
+   their first principal directions (orthogonal to the mean: shape, not size) with their standard
+   deviations.
 2. **Fitting** (:func:`constrain_with_prior`, each frame, after the column scan and the corner
-   step). The measured edges' outline is resampled to the prior's places; the similarity that
-   brings the prior's shape onto it and the shape coefficients (clipped to ``±clip_sd`` standard
-   deviations) are found in turn; the fitted shape is put back in the frame. As in
-   :func:`lipcap.host.shape_fit.constrain_edges`, each column's vertical residual between the
-   measured edge and the fitted shape's edge is taken; columns beyond
-   ``max(min_outlier_px, k × 1.4826 × MAD)`` take the fitted edge and the fit is repeated without
-   their pull. Every other column keeps its measured sub-pixel edge: the prior is far smoother
-   than a lip. Columns are replaced only beyond ``min_outlier_px`` (2 px): closer, the prior of a
-   dozen outlines is no better than the scan (on sharp synthetic frames a 1 px floor moved the
-   calibration's own contours 16 % further from their outlines).
+   step). The prior's shape is fitted to the measured edges robustly (:func:`fit_shape`): each
+   place of the current fit looks straight up or down to the measured edge in its column (so a
+   spike pulls only the places over its columns), the similarity and the shape coefficients
+   (held within ``±clip_sd`` standard deviations) are fitted to those targets by weighted least
+   squares, and places beyond ``max(floor, k × 1.4826 × MAD)`` of the fit have no weight in the
+   next round (the floor shrinking from 8 px by 0.6 a round to ``min_outlier_px``). Then, as in
+   :func:`lipcap.host.shape_fit.constrain_edges`, every edge column whose vertical residual from
+   the fitted shape's edge exceeds ``max(min_outlier_px, k × 1.4826 × MAD)`` takes that edge, in
+   one pass (a replaced edge that would cross the other lip's is held at it). Every other column
+   keeps its measured sub-pixel edge: the prior is far smoother than a lip. Columns are replaced
+   only beyond ``min_outlier_px`` (2 px): closer, the prior of a dozen outlines is no better than
+   the scan (on sharp synthetic frames a 1 px floor moved the calibration's own contours 16 %
+   further from their outlines).
 
 A spike is cut when the lip around it outvotes it: on a lens-shaped test mouth 80 px wide, a
 spike 15 px deep is cut over up to 12-15 columns; over 20 (a quarter of the lower lip) the fit is
@@ -95,6 +100,8 @@ class ShapePrior:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int):
                 raise ValueError(f"{name} must be an integer, got {v!r}")
+        if self.n_frames < 0:
+            raise ValueError(f"n_frames must be >= 0, got {self.n_frames}")
         if self.points < 6 or self.points % 2:
             raise ValueError(f"points must be an even number >= 6, got {self.points}")
         if not (1 <= self.rounds <= 20):
@@ -156,13 +163,13 @@ def fit_shape_prior(outlines: Sequence[np.ndarray], points: int = 50, n_componen
     points : int
         Places M (even, >= 6).
     n_components : int
-        Principal directions kept at most; fewer when the outlines cannot support them (each
-        needs two outlines beyond the first, and a direction whose deviation is nil is dropped).
+        Principal directions kept at most; fewer when the outlines cannot support them (at most
+        the number of outlines less 2; a direction whose deviation is nil is dropped).
 
     Raises
     ------
     DatasetError
-        With fewer than 3 outlines, or one that encloses no area.
+        With fewer than 3 outlines, or one that encloses (next to) no area.
     """
     outlines = list(outlines)
     if len(outlines) < 3:
@@ -171,8 +178,11 @@ def fit_shape_prior(outlines: Sequence[np.ndarray], points: int = 50, n_componen
     for i, o in enumerate(outlines):
         z = _as_complex(resample_halves(o, points))
         z = z - z.mean()
-        if float(np.vdot(z, z).real) < 1e-6:
-            raise DatasetError(f"outline {i} encloses no area: it cannot teach a shape")
+        width = float(np.ptp(z.real))
+        area = 0.5 * abs(float(np.sum(z.real * np.roll(z.imag, -1) - np.roll(z.real, -1) * z.imag)))
+        if not width > 0 or area < 1e-3 * width * width:
+            raise DatasetError(f"outline {i} encloses no area (under 0.1 % of its width squared): it cannot "
+                               "teach a mouth's shape")
         shapes.append(z / math.sqrt(float(np.vdot(z, z).real)))
     ref = shapes[0]
     for _ in range(20):
@@ -184,13 +194,19 @@ def fit_shape_prior(outlines: Sequence[np.ndarray], points: int = 50, n_componen
             break
     x = np.array([np.column_stack([z.real, z.imag]).ravel() for z in aligned])
     mean = np.column_stack([ref.real, ref.imag]).ravel()
-    d = x - mean
+    # Into the tangent plane at the mean (x · mean = 1) and centred there: the deviations are then
+    # shape alone, orthogonal to the mean; uncentred, the first unit shapes' common offset from the
+    # mean (their average is shorter than 1) came out as a "direction" that only rescales the mean.
+    x = x / (x @ mean)[:, None]
+    d = x - x.mean(axis=0)
     n = max(0, min(int(n_components), len(outlines) - 2))
     if n:
         _, s, vt = np.linalg.svd(d, full_matrices=False)
         std = s[:n] / math.sqrt(len(outlines) - 1)
         keep = std > 1e-9
         comp, std = vt[:n][keep], std[keep]
+        comp = comp - np.outer(comp @ mean, mean)  # exactly orthogonal to the mean (rounding)
+        comp /= np.linalg.norm(comp, axis=1, keepdims=True)
         for r in comp:  # sign convention of the shape model: largest-magnitude entry positive
             if r[np.argmax(np.abs(r))] < 0:
                 r *= -1
@@ -247,6 +263,8 @@ def constrain_with_prior(edges: LipEdges, prior: ShapePrior) -> tuple[LipEdges, 
     replaced : int
         Columns replaced, upper and lower edges counted apart.
     """
+    if not (np.isfinite(edges.top).all() and np.isfinite(edges.bottom).all()):
+        return edges, 0  # nothing to fit a shape to (one NaN would make the whole fit NaN)
     shape, _ = fit_shape(edges, prior)
     top, bottom, replaced = kernels.prior_replace(
         np.ascontiguousarray(edges.x, np.float64), np.ascontiguousarray(edges.top, np.float64),
