@@ -35,7 +35,7 @@ import numpy as np
 from lipcap.errors import ConfigError
 from lipcap.firmware_pipeline.config import PipelineConfig
 from lipcap.firmware_pipeline.dai_import import bgr_frame, depthai
-from lipcap.firmware_pipeline.graph import build_graph
+from lipcap.firmware_pipeline.graph import build_graph, check_crop_origin, crop_config, crop_origin
 from lipcap.host.frame_source import iter_frames
 
 from .recording import open_recording
@@ -91,6 +91,9 @@ class DeviceFrame:
     timestamp_s: float
     latency_s: float
     frame_type: str
+    #: Where the graph's crop of this frame starts in the sensor frame, (x, y), for a movable crop
+    #: (``movable_crop``); None: the configured crop.
+    crop_origin: tuple[int, int] | None = None
 
 
 def sweep_light(img: np.ndarray, t: float, amplitude: float, period_s: float = 4.0) -> np.ndarray:
@@ -130,10 +133,14 @@ class SimulatedDevice:
     play_fps : float, optional
         Play an image recording at this rate instead of its own (a 60 Hz camera
         from a 15 fps recording); timestamps follow the new rate.
+    movable_crop : bool
+        The crop can be moved while the graph runs (:meth:`move_crop`, as on an OAK); each frame
+        then says where its crop started (:attr:`DeviceFrame.crop_origin`).
     """
 
     def __init__(self, recording, config: PipelineConfig | None = None, timing: str = "fast",
-                 faults: Faults = Faults(), loop: bool = False, play_fps: float | None = None) -> None:
+                 faults: Faults = Faults(), loop: bool = False, play_fps: float | None = None,
+                 movable_crop: bool = False) -> None:
         if play_fps is not None and not (0 < play_fps <= 1000):
             raise ConfigError(f"play_fps must be in (0, 1000], got {play_fps}")
         if timing not in ("recorded", "fast"):
@@ -179,6 +186,8 @@ class SimulatedDevice:
         self.fps = float(play_fps or fps)
         self.frame_size = tuple(self.config.output_size)
         self.timing, self.faults, self.loop = timing, faults, loop
+        self.movable_crop = movable_crop
+        self._config_in = None
         self.errors: list[str] = []
         self.events: list[tuple[float, str]] = []
         self.finished = threading.Event()
@@ -309,7 +318,8 @@ class SimulatedDevice:
             self.online.set()
         else:
             node = self._make_node(self._pipeline)
-        graph = build_graph(self._pipeline, node.out, self.config, run_on_host=True)
+        graph = build_graph(self._pipeline, node.out, self.config, run_on_host=True, movable=self.movable_crop)
+        self._config_in = graph.config_in
         if host_processing is not None:
             host_processing(self._pipeline, graph.out)
         self._queue = graph.out.createOutputQueue(maxSize=8, blocking=True)
@@ -359,7 +369,17 @@ class SimulatedDevice:
         # own copy is copied (depthai 3.12.0's getCvFrame/getFrame already return copies).
         if not image.flags.owndata:
             image = image.copy()
-        return DeviceFrame(image, seq, ts.total_seconds(), latency, ftype)
+        return DeviceFrame(image, seq, ts.total_seconds(), latency, ftype,
+                           crop_origin(msg) if self._config_in is not None else None)
+
+    def move_crop(self, x: int, y: int) -> None:
+        """Crop the next frames at ``(x, y)`` (same size; even, inside the sensor frame), as a
+        runtime ImageManip configuration: frames already in the graph keep their crop."""
+        check_crop_origin(self.config, x, y)
+        if self._config_in is None:
+            raise ConfigError("this simulated device's crop is fixed: open it with movable_crop=True")
+        r = self.config.roi
+        self._config_in.send(crop_config(self.config, (x, y, r.w, r.h)))
 
     def stop(self) -> None:
         if self._pipeline is not None:

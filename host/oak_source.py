@@ -18,13 +18,14 @@ import datetime
 import logging
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from lipcap.errors import LipcapError
-from lipcap.firmware_pipeline.config import PipelineConfig
+from lipcap.firmware_pipeline.config import CropRoi, PipelineConfig
 from lipcap.firmware_pipeline.dai_import import depthai
-from lipcap.firmware_pipeline.graph import build_graph
+from lipcap.firmware_pipeline.graph import build_graph, check_crop_origin, crop_config, crop_origin
 from lipcap.hil_sim.sim_device import DeviceFrame
 
 log = logging.getLogger("lipcap.oak")
@@ -47,8 +48,11 @@ def parse_source(text: str) -> tuple[str, str | None]:
 
 class OakSource:
     def __init__(self, config: PipelineConfig, device_id: str | None = None,
-                 backoff: tuple[float, float] = (0.5, 8.0), give_up_s: float | None = None) -> None:
+                 backoff: tuple[float, float] = (0.5, 8.0), give_up_s: float | None = None,
+                 movable_crop: bool = False) -> None:
         self.config = config
+        self.movable_crop = movable_crop
+        self._config_in = None
         self.device_id = device_id
         self.name = f"oak:{device_id or 'first available'}"
         self.fps = config.fps
@@ -67,7 +71,9 @@ class OakSource:
         socket = getattr(dai.CameraBoardSocket, self.config.camera_socket)
         cam = self._pipeline.create(dai.node.Camera).build(socket)
         out = cam.requestOutput(tuple(self.config.sensor_size), dai.ImgFrame.Type.NV12, fps=self.config.fps)
-        graph = build_graph(self._pipeline, out, self.config, run_on_host=False)
+        # A reopened device starts at the crop last asked for (self.config follows move_crop).
+        graph = build_graph(self._pipeline, out, self.config, run_on_host=False, movable=self.movable_crop)
+        self._config_in = graph.config_in
         self._queue = graph.out.createOutputQueue(maxSize=4, blocking=False)
         self._pipeline.start()
         self.online.set()
@@ -117,7 +123,23 @@ class OakSource:
         # Copy out of the message: the host keeps frames longer than depthai keeps its buffers.
         image = np.array(msg.getCvFrame() if ftype != "GRAY8" else msg.getFrame(), copy=True)
         return DeviceFrame(image, msg.getSequenceNum(), ts.total_seconds(),
-                           (dai.Clock.now() - ts).total_seconds(), ftype)
+                           (dai.Clock.now() - ts).total_seconds(), ftype,
+                           crop_origin(msg) if self._config_in is not None else None)
+
+    def move_crop(self, x: int, y: int) -> None:
+        """Crop the next frames at ``(x, y)`` on the device (same size, even, inside the sensor
+        frame); kept across a reconnect. NOT RUN ON HARDWARE: checked on the simulator's host
+        ImageManip only."""
+        check_crop_origin(self.config, x, y)
+        if not self.movable_crop:
+            raise LipcapError("this OAK source's crop is fixed: open it with movable_crop=True")
+        r = self.config.roi
+        self.config = replace(self.config, roi=CropRoi(int(x), int(y), r.w, r.h))
+        if self._config_in is not None:
+            try:
+                self._config_in.send(crop_config(self.config, (x, y, r.w, r.h)))
+            except RuntimeError as exc:  # the device went away: the reopened graph starts there
+                log.warning("OAK: crop move not sent (%s); the reopened device starts at it", exc)
 
     def __enter__(self) -> "OakSource":
         return self.start()

@@ -7,9 +7,13 @@ then shifts the ROI (same size) towards the kept lip regions, a few pixels per
 frame, inside the frame. It moves only while the lips touch the border, so an
 opening mouth (whose bounding box grows downwards) does not drag it around.
 
-This works where the host crops the ROI from the whole frame (the simulated
-device, video files); on an OAK the crop runs on the device and would need a
-runtime ImageManip configuration, which is not built.
+Where the host crops the ROI from the whole frame (video files, ``lipcap extract``) the
+next frame is simply cut at the new ROI. Where the graph crops (an OAK, and the simulated
+device in ``lipcap run``) the new ROI goes to the ImageManip as a runtime configuration and
+each frame says where its crop started (:attr:`lipcap.hil_sim.sim_device.DeviceFrame.crop_origin`):
+frames already on their way keep their old crop, so each step is taken from the ROI the frame
+was cut with (``update(..., roi=)``), not from the last one asked for; the graph crops on even
+pixels (``multiple=2``).
 
 Coordinates: ROIs and frame sizes in input-frame pixels, ``x`` = column, ``y`` = row.
 """
@@ -34,27 +38,34 @@ class RoiFollower:
         The ROI stays inside the frame.
     max_step_px : int
         Largest move per frame along each axis.
+    multiple : int
+        The ROI's origin stays on multiples of this (2 where an ImageManip crops NV12): a move
+        is then at least this far.
     """
 
     roi: Roi
     frame_size: tuple[int, int]
     max_step_px: int = 4
     moves: int = 0  # frames on which the ROI moved
+    multiple: int = 1
 
     def __post_init__(self) -> None:
         if self.max_step_px < 1:
             raise ValueError("max_step_px must be >= 1")
+        if self.multiple < 1 or self.roi.x % self.multiple or self.roi.y % self.multiple:
+            raise ValueError(f"the ROI's origin must be a multiple of {self.multiple}, got {self.roi}")
         self.home = self.roi
 
-    def update(self, found: bool, at_edge: bool, mask: np.ndarray) -> Roi:
+    def update(self, found: bool, at_edge: bool, mask: np.ndarray, roi: Roi | None = None) -> Roi:
         """The ROI for the next frame, after one whose kept lip regions are ``mask`` (h, w) bool
-        in the current ROI's coordinates."""
+        in the coordinates of ``roi`` (default: the current ROI; a graph's frame gives the one it
+        was cut with)."""
         if not (found and at_edge):
             return self.roi
         ys, xs = np.nonzero(mask)
         if xs.size == 0:
             return self.roi
-        r = self.roi
+        r = self.roi if roi is None else roi
         # Centre of the lips' bounding box vs the ROI's centre, in pixels.
         dx = 0.5 * (xs.min() + xs.max()) - 0.5 * (r.w - 1)
         dy = 0.5 * (ys.min() + ys.max()) - 0.5 * (r.h - 1)
@@ -64,10 +75,13 @@ class RoiFollower:
             step[0] = -1 if xs.min() == 0 else 1
         if step[1] == 0 and (ys.min() == 0) != (ys.max() == r.h - 1):
             step[1] = -1 if ys.min() == 0 else 1
+        q = self.multiple
+        if q > 1:  # at least one multiple in the direction of the move, else to the nearest one
+            step = np.sign(step) * np.maximum(q, q * np.round(np.abs(step) / q)).astype(int)
         w, h = self.frame_size
-        x = int(np.clip(r.x + step[0], 0, w - r.w))
-        y = int(np.clip(r.y + step[1], 0, h - r.h))
-        if (x, y) != (r.x, r.y):
+        x = int(np.clip(r.x + step[0], 0, (w - r.w) // q * q))
+        y = int(np.clip(r.y + step[1], 0, (h - r.h) // q * q))
+        if (x, y) != (self.roi.x, self.roi.y):
             self.roi = Roi(x, y, r.w, r.h)
             self.moves += 1
         return self.roi

@@ -27,7 +27,7 @@ from lipcap.preview import PreviewView
 from lipcap.preview_live import open_preview
 from lipcap.versioned_json import atomic_write
 
-from .calib import LipCalibration
+from .calib import LipCalibration, Roi
 from .extract import Extractor
 from .mapping import Mapping
 from .oak_source import OakSource, parse_source
@@ -69,25 +69,25 @@ def device_config(calib: LipCalibration, fps: float = 15.0) -> PipelineConfig:
 
 
 def _open_source(text: str, calib: LipCalibration, fast: bool, faults=None, play_fps=None, loop=False,
-                 host_crop: bool = False):
-    """The source and where its ROI is cropped: ``"graph"`` (the ImageManip, as on the OAK) or
-    ``"host"`` (whole frames to the host, which crops: ``--follow-roi`` moves the ROI)."""
+                 movable_crop: bool = False):
+    """The source, and where its ROI is cropped: ``"graph"`` (the ImageManip, on the OAK or, in the
+    simulator, on the host) or, with ``movable_crop`` (``--follow-roi``), ``"graph, followed"``:
+    the same ImageManip, its crop moved by runtime configurations."""
     kind, where = parse_source(text)
+    crop = "graph, followed" if movable_crop else "graph"
     if kind == "sim":
         from lipcap.hil_sim.recording import open_recording
         from lipcap.hil_sim.sim_device import Faults, SimulatedDevice
 
-        config = None
-        if not host_crop:
-            fps = open_recording(where).fps if (Path(where) / "recording.json").is_file() else 15.0
-            config = device_config(calib, min(fps, 240.0))  # the graph the OAK runs, on the host
+        fps = open_recording(where).fps if (Path(where) / "recording.json").is_file() else 15.0
+        config = device_config(calib, min(fps, 240.0))  # the graph the OAK runs, on the host
         device = SimulatedDevice(where, config, timing="fast" if fast else "recorded", faults=faults or Faults(),
-                                 loop=loop, play_fps=play_fps)
-        return device, "host" if host_crop else "graph"
+                                 loop=loop, play_fps=play_fps, movable_crop=movable_crop)
+        return device, crop
     if faults is not None or play_fps is not None or loop:
         raise ConfigError("fault injection (--drop-every, --stall-at, …), --sim-fps and --loop are for "
                           "sim: sources only")
-    return OakSource(device_config(calib), where), "graph"
+    return OakSource(device_config(calib), where, movable_crop=movable_crop), crop
 
 
 def _pct(hist: DurationHistogram, q):
@@ -158,16 +158,14 @@ def main_run(args: argparse.Namespace) -> int:
                         stall_at=args.stall_at,
                         stall_s=args.stall_s, disconnect_at=args.disconnect_at,
                         reconnect_after_s=args.reconnect_after)
-    if args.follow_roi and parse_source(args.source)[0] != "sim":
-        raise ConfigError("--follow-roi needs the host to crop the ROI (sim: sources); the OAK crops on "
-                          "the device with a fixed ImageManip configuration")
-    follower = RoiFollower(calib.roi, calib.frame_size) if args.follow_roi else None
+    # The graph crops on even pixels (NV12 on the OAK): the followed ROI moves in steps of 2.
+    follower = RoiFollower(calib.roi, calib.frame_size, multiple=2) if args.follow_roi else None
     source, crop = _open_source(args.source, calib, args.fast, faults, args.sim_fps, args.loop,
-                                host_crop=args.follow_roi)
-    roi_applied = crop == "graph"
-    if crop == "host":
-        print("lipcap run: --follow-roi: whole frames come to the host, which crops the followed ROI "
-              "(the graph does not crop)", file=sys.stderr)
+                                movable_crop=args.follow_roi)
+    roi_applied = True  # the graph crops, on the OAK as in the simulator
+    if follower is not None:
+        print("lipcap run: --follow-roi: the graph's crop follows the lips (runtime ImageManip "
+              "configurations)", file=sys.stderr)
     # Opened before anything starts: no screen for --preview ends the run here, with what to do.
     preview = open_preview(args, source.fps)
     origin = (calib.roi.x, calib.roi.y) if roi_applied else (0, 0)
@@ -230,10 +228,15 @@ def main_run(args: argparse.Namespace) -> int:
                 dropped += frame.seq - last_seq - 1
             last_seq = frame.seq
             t1 = time.perf_counter()
+            # A followed crop: the ROI this frame was cut with (frames in flight keep the old one).
+            frame_roi = None if follower is None else (
+                follower.roi if frame.crop_origin is None else Roi(*frame.crop_origin, calib.roi.w, calib.roi.h))
             res = extractor(frame.image, roi_applied=roi_applied, t=frame.timestamp_s, timings=parts,
-                            roi=None if follower is None else follower.roi)
+                            roi=frame_roi)
             if follower is not None:
-                follower.update(res.has_lip_regions, res.at_roi_edge, res.mask)
+                asked = follower.roi
+                if follower.update(res.has_lip_regions, res.at_roi_edge, res.mask, roi=frame_roi) != asked:
+                    source.move_crop(follower.roi.x, follower.roi.y)
             light_limited += res.light_limited
             at_edge += res.at_roi_edge
             t2 = time.perf_counter()
@@ -277,7 +280,8 @@ def main_run(args: argparse.Namespace) -> int:
                     rate = 1.0 / (now - t_prev) if rate is None else 0.9 * rate + 0.1 / (now - t_prev)
                 t_prev = now
                 preview.offer(PreviewView(
-                    frame.image, origin, res.contour if res.found else None, pose.state, res.light_gains,
+                    frame.image, origin if frame_roi is None else (frame_roi.x, frame_roi.y),
+                    res.contour if res.found else None, pose.state, res.light_gains,
                     res.light_limited, pose.alpha, character, rate, frame.seq, at_roi_edge=res.at_roi_edge))
             if out is not None:
                 line = {"frame": frame.seq, "timestamp": round(frame.timestamp_s, 6), "found": bool(res.found),
@@ -344,6 +348,8 @@ def main_run(args: argparse.Namespace) -> int:
     if args.stats:
         summary = run_summary(n, found, at_edge, dropped, light_limited, el, source, tracker, stages, e2e)
         summary["crop"] = crop
+        if follower is not None:  # where the followed crop ended, from the calibration's ROI
+            summary["roi_offset"], summary["roi_moves"] = list(follower.offset), follower.moves
         if osc.senders or osc.control is not None:
             summary["osc"] = osc.stats()
         atomic_write(args.stats, json.dumps(summary, indent=2) + "\n")

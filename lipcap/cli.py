@@ -25,7 +25,8 @@ TRACKER_HELP = ("temporal filter settings, e.g. min_cutoff_hz=1.5,beta=0.5 (keys
 BAND_COLOURS = ("yellow", "green", "white")
 
 FOLLOW_HELP = ("move the ROI (same size) towards the lips while they touch its border, as when the rig "
-               "slips (see host/roi_follow.py)")
+               "slips (see host/roi_follow.py); lipcap run moves the graph's crop (runtime ImageManip "
+               "configurations)")
 
 
 def _add_extract(sub: argparse._SubParsersAction) -> None:
@@ -660,7 +661,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="keep the column scan's contour as is: no repair of edge columns that the lip "
                    "model or the calibration's shape prior cannot explain (lipcap/host/shape_fit.py, "
                    "shape_prior.py)")
-    p.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP + " (sim: sources)")
+    p.add_argument("--follow-roi", action="store_true", help=FOLLOW_HELP)
     o = p.add_argument_group("OSC output (VRCFaceTracking/VRChat, VMC, Project Babble; lipcap/link/osc_out.py)")
     o.add_argument("--osc", action="append", metavar="FORMAT@HOST:PORT",
                    help="send each frame's expressions (ARKit-named weights in [0, 1]) over UDP: vrcft "

@@ -264,10 +264,52 @@ def test_a_damaged_model_file_says_damaged_not_numpy_internals(tmp_path, capsys)
     assert "not a readable lipcap lip model (damaged file" in err and "pickle" not in err
 
 
+def test_run_moves_the_graphs_crop_after_a_slipping_rig(tmp_path):
+    """lipcap run --follow-roi on the bundled recording drifting up until every upper lip starts 8 px
+    above the calibrated ROI: the simulated device's ImageManip crop follows (runtime configurations)
+    and the lips are found again, not held at the ROI's edge."""
+    import cv2
+
+    from lipcap.demo import calibrate_from_recording
+    from lipcap.hil_sim.recording import open_recording, write_metadata
+    from lipcap.host.calib import LipCalibration
+
+    d = tmp_path / "models"
+    d.mkdir()
+    rec = open_recording(bundled_recording())
+    calibrate_from_recording(rec, d)
+    calib = LipCalibration.load(d / "calib.json")
+    truth = [json.loads(s) for s in (bundled_recording() / "truth.jsonl").read_text().splitlines()]
+    drift = int(max(min(p[1] for p in t["outline"]) for t in truth)) - calib.roi.y + 8
+    slipped = tmp_path / "slipped"
+    (slipped / "frames").mkdir(parents=True)
+    files = sorted((bundled_recording() / "frames").glob("*.jpg"))
+    assert len(files) == 120
+    for k, f in enumerate(files):  # lossless from here on: the drift is the only change
+        shift = int(round(drift * min(1.0, k / 25)))
+        cv2.imwrite(str(slipped / "frames" / f"{f.stem}.png"), np.roll(cv2.imread(str(f)), -shift, axis=0))
+    write_metadata(slipped, rec.fps, calib.frame_size)
+    lines = {}
+    for name, extra in (("fixed", []), ("followed", ["--follow-roi"])):
+        out, stats = tmp_path / f"{name}.jsonl", tmp_path / f"{name}.json"
+        assert main(["run", "--source", f"sim:{slipped}", "--calib", str(d / "calib.json"), "--model",
+                     str(d / "lip_model.npz"), "--fast", "--out", str(out), "--stats", str(stats), *extra]) == 0
+        lines[name] = [json.loads(s) for s in out.read_text().splitlines()][-40:]  # after the drift
+        summary = json.loads(stats.read_text())
+    assert summary["crop"] == "graph, followed" and summary["roi_offset"][1] <= -8 and summary["roi_moves"] > 0
+    edge = {k: sum(bool(x.get("at_roi_edge")) for x in v) for k, v in lines.items()}
+    found = {k: sum(x["found"] for x in v) for k, v in lines.items()}
+    print(f"slipping rig through the graph: last 40 frames at the ROI edge {edge}, found {found}, crop moved "
+          f"by {summary['roi_offset']}")
+    assert edge["fixed"] >= 30 and edge["followed"] <= 5, edge
+    assert found["followed"] >= 38, found
+
+
 def test_the_simulator_crops_in_the_graph_as_the_oak_does(tmp_path, capsys):
     """Parity: 'lipcap run --source sim:' crops the calibration's ROI in the DepthAI graph (the
     ImageManip, as on the device); 'lipcap extract' crops on the host. Same recording, same
-    contours (fixed thresholds, so no lighting state differs); --follow-roi crops on the host."""
+    contours (fixed thresholds, so no lighting state differs); with --follow-roi the graph's crop is
+    movable (runtime ImageManip configurations) and, the lips never reaching its border, stays put."""
     from lipcap.demo import calibrate_from_recording
     from lipcap.hil_sim.recording import open_recording
 
@@ -276,7 +318,7 @@ def test_the_simulator_crops_in_the_graph_as_the_oak_does(tmp_path, capsys):
     calibrate_from_recording(open_recording(bundled_recording()), d)
     common = ["--calib", str(d / "calib.json"), "--fixed-thresholds"]
     runs = {}
-    for name, extra in (("graph", []), ("host", ["--follow-roi"])):
+    for name, extra in (("graph", []), ("graph, followed", ["--follow-roi"])):
         out, stats = tmp_path / f"{name}.jsonl", tmp_path / f"{name}.json"
         assert main(["run", "--source", f"sim:{bundled_recording()}", *common, "--model", str(d / "lip_model.npz"),
                      "--fast", "--contours", "--out", str(out), "--stats", str(stats), *extra]) == 0

@@ -57,6 +57,77 @@ def test_a_slipping_rig_is_followed(calibrated):
     assert follow_edge < fixed_edge and np.median(follow_err[-10:]) < 0.5
 
 
+def test_the_graphs_crop_follows_a_slipping_rig(calibrated, tmp_path):
+    """As above, but the simulated device's ImageManip crops (as an OAK's does) and the followed ROI
+    goes to it as runtime configurations: each frame says where its crop started, is exactly that
+    part of the picture, and the lips are found again once the crop has caught up."""
+    import cv2
+
+    from lipcap.hil_sim.recording import write_metadata
+    from lipcap.hil_sim.sim_device import SimulatedDevice
+    from lipcap.host.run import device_config
+
+    lips, result = calibrated
+    calib = result.calibration
+    frames = list(generate_sequence(60, seed=306, lips=lips, subject=SUBJECT))
+    top = max(int(np.nonzero(f.lip_mask.any(axis=1))[0][0]) for f in frames)
+    drift = top - calib.roi.y + 8
+    (tmp_path / "frames").mkdir()
+    shifts, pictures = [], []
+    for k, f in enumerate(frames):
+        shifts.append(int(round(drift * min(1.0, k / 25))))
+        pictures.append(np.roll(f.image, -shifts[-1], axis=0))
+        cv2.imwrite(str(tmp_path / "frames" / f"{k:06d}.png"), pictures[-1])
+    write_metadata(tmp_path, 15.0, calib.frame_size)
+    ex = Extractor(calib)
+    fol = RoiFollower(calib.roi, calib.frame_size, multiple=2)
+    origins, errs = [], []
+    with SimulatedDevice(tmp_path, device_config(calib), timing="fast", movable_crop=True) as dev:
+        while (frame := dev.get(timeout=10.0)) is not None:
+            k = frame.seq
+            x, y = frame.crop_origin
+            origins.append((x, y))
+            roi = Roi(x, y, calib.roi.w, calib.roi.h)
+            assert np.abs(frame.image.astype(int) - pictures[k][y:y + roi.h, x:x + roi.w]).max() <= 1
+            res = ex(frame.image, roi_applied=True, roi=roi, t=k / 15)
+            asked = fol.roi
+            if fol.update(res.has_lip_regions, res.at_roi_edge, res.mask, roi=roi) != asked:
+                dev.move_crop(fol.roi.x, fol.roi.y)
+            truth = frames[k].outline - [0, shifts[k]]
+            errs.append(contour_error(res.contour, truth) if res.found else np.inf)
+    assert len(origins) == 60 and origins[0] == (calib.roi.x, calib.roi.y)
+    assert all(x % 2 == 0 and y % 2 == 0 for x, y in origins)
+    assert origins[-1][1] < calib.roi.y - 8 and fol.moves > 0  # the device's crop moved up with the lips
+    assert np.median(errs[-10:]) < 0.5
+
+
+def test_a_moved_crop_must_stay_even_and_inside_the_frame(calibrated):
+    from lipcap.firmware_pipeline.graph import check_crop_origin
+    from lipcap.host.run import device_config
+
+    config = device_config(calibrated[1].calibration)
+    r, (sw, sh) = config.roi, config.sensor_size
+    check_crop_origin(config, 0, 0)
+    check_crop_origin(config, sw - r.w - (sw - r.w) % 2, 0)
+    for x, y in ((1, 0), (0, 3), (-2, 0), (sw - r.w + 2, 0), (0, sh - r.h + 2), (True, 0), (2.5, 0)):
+        with pytest.raises(ValueError, match="crop"):
+            check_crop_origin(config, x, y)
+
+
+def test_a_roi_on_even_pixels_moves_in_even_steps():
+    f = RoiFollower(Roi(10, 10, 40, 20), (61, 40), multiple=2)
+    top = np.zeros((20, 40), bool)
+    top[0:8, 10:31] = True  # lips half a pixel right of the middle, leaving through the top
+    assert f.update(True, True, top) == Roi(10, 6, 40, 20)  # the 1 px right rounds to none; 4 up
+    right = np.zeros((20, 40), bool)
+    right[5:15, 30:40] = True
+    for _ in range(10):
+        f.update(True, True, right)
+    assert f.roi.x == 20 and f.roi.x % 2 == 0  # 61 - 40 = 21: the last even origin inside
+    with pytest.raises(ValueError, match="multiple of 2"):
+        RoiFollower(Roi(11, 10, 40, 20), (61, 40), multiple=2)
+
+
 def test_a_moved_roi_must_keep_its_size(calibrated):
     _, result = calibrated
     calib = result.calibration
