@@ -5,7 +5,9 @@
 
 Checks that frames arrive, cropped and converted as configured, and prints the
 measured fps and latency (dai.Clock.now() - frame.getTimestamp()). Writes a
-few frames to --out for a look.
+few frames to --out for a look. Then (as ``lipcap run --follow-roi`` does) moves the
+device's crop by a few even pixels through a runtime ImageManipConfig and checks that
+the frames' own transformations report the new crop origin within a second.
 """
 import argparse
 import sys
@@ -27,7 +29,7 @@ def main() -> int:
     args = ap.parse_args()
     config = PipelineConfig.load(args.config) if args.config else PipelineConfig()
     frames, lat, seqs = 0, [], []
-    with OakSource(config, args.device, give_up_s=10.0) as oak:
+    with OakSource(config, args.device, give_up_s=10.0, movable_crop=True) as oak:
         t0 = time.monotonic()
         while time.monotonic() - t0 < args.seconds:
             f = oak.get(timeout=2.0)
@@ -44,10 +46,30 @@ def main() -> int:
             if args.out and frames in (1, 10, 50):
                 cv2.imwrite(f"{args.out}/oak_{frames:03d}.png", f.image)
         elapsed = time.monotonic() - t0
+        moved = _check_crop_move(oak, config)
     gaps = int(np.sum(np.diff(seqs) - 1)) if len(seqs) > 1 else 0
     print(f"{frames} frames in {elapsed:.1f} s = {frames / elapsed:.1f} fps (configured {config.fps:g}); "
           f"latency median {np.median(lat):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms; {gaps} sequence gaps")
-    return 0 if frames else 1
+    return 0 if frames and moved else 1
+
+
+def _check_crop_move(oak: OakSource, config: PipelineConfig) -> bool:
+    """Move the crop 8 px (right, or left where the frame ends) and wait for a frame cut there."""
+    r, (sw, _) = config.roi, config.sensor_size
+    x = r.x + 8 if r.x + 8 <= sw - r.w else r.x - 8
+    if x < 0:
+        print("crop move: skipped (the ROI spans the sensor's width)")
+        return True
+    oak.move_crop(x, r.y)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 1.0:
+        f = oak.get(timeout=1.0)
+        if f is not None and f.crop_origin == (x, r.y):
+            print(f"crop move: frames cut at ({x}, {r.y}) after {1e3 * (time.monotonic() - t0):.0f} ms")
+            return True
+    print(f"FAIL: crop move: no frame reported the crop at ({x}, {r.y}) within 1 s "
+          f"(last: {None if f is None else f.crop_origin})", file=sys.stderr)
+    return False
 
 
 if __name__ == "__main__":
