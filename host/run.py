@@ -158,17 +158,17 @@ def main_run(args: argparse.Namespace) -> int:
                         stall_at=args.stall_at,
                         stall_s=args.stall_s, disconnect_at=args.disconnect_at,
                         reconnect_after_s=args.reconnect_after)
+    source, crop = _open_source(args.source, calib, args.fast, faults, args.sim_fps, args.loop,
+                                movable_crop=args.follow_roi)  # refuses an ROI the graph cannot crop
+    roi_applied = True  # the graph crops, on the OAK as in the simulator
     # The graph crops on even pixels (NV12 on the OAK): the followed ROI moves in steps of 2.
     follower = RoiFollower(calib.roi, calib.frame_size, multiple=2) if args.follow_roi else None
-    source, crop = _open_source(args.source, calib, args.fast, faults, args.sim_fps, args.loop,
-                                movable_crop=args.follow_roi)
-    roi_applied = True  # the graph crops, on the OAK as in the simulator
     if follower is not None:
         print("lipcap run: --follow-roi: the graph's crop follows the lips (runtime ImageManip "
               "configurations)", file=sys.stderr)
     # Opened before anything starts: no screen for --preview ends the run here, with what to do.
     preview = open_preview(args, source.fps)
-    origin = (calib.roi.x, calib.roi.y) if roi_applied else (0, 0)
+    origin = (calib.roi.x, calib.roi.y)  # of the frames the graph sends
 
     try:
         osc.start()
