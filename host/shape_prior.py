@@ -17,13 +17,15 @@ as an active shape model does (Cootes et al.):
    step). The prior's shape is fitted to the measured edges robustly (:func:`fit_shape`): each
    place of the current fit looks straight up or down to the measured edge in its column (so a
    spike pulls only the places over its columns), the similarity and the shape coefficients
-   (held within ``±clip_sd`` standard deviations) are fitted to those targets by weighted least
+   (free, or held within ``±clip_sd`` standard deviations) are fitted to those targets by weighted least
    squares, and places beyond ``max(floor, k × 1.4826 × MAD)`` of the fit have no weight in the
    next round (the floor shrinking from 8 px by 0.6 a round to ``min_outlier_px``). Then, as in
    :func:`lipcap.host.shape_fit.constrain_edges`, every edge column whose vertical residual from
    the fitted shape's edge exceeds ``max(min_outlier_px, k × 1.4826 × MAD)`` takes that edge, in
-   one pass (a replaced edge that would cross the other lip's is held at it). Every other column
-   keeps its measured sub-pixel edge: the prior is far smoother than a lip. Columns are replaced
+   one pass (a replaced edge that would cross the other lip's is held at it), unless more than
+   ``MAX_REPLACED`` of the columns would be: that is a mouth shape beyond the outlines' range,
+   not a spike, and it is left as measured. Every other column keeps its measured sub-pixel edge:
+   the prior is far smoother than a lip. Columns are replaced
    only beyond ``min_outlier_px`` (2 px): closer, the prior of a dozen outlines is no better than
    the scan (on sharp synthetic frames a 1 px floor moved the calibration's own contours 16 %
    further from their outlines).
@@ -41,7 +43,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, replace
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -57,6 +59,13 @@ from .edge_profiles import resample_halves
 #: the places a spike moved a pixel or two off (often the corners) are judged. A tight floor from
 #: the start took their say away for good and the fit, free there, drifted on clean columns.
 FIT_FLOOR_PX, FIT_FLOOR_SHRINK = 8.0, 0.6
+
+
+#: A fit that would replace more than this fraction of the edge columns is not cutting a spike (a
+#: spike is a minority of columns) but disagreeing with a mouth shape beyond the outlines' range
+#: (a wider opening than any calibration frame): the edges are then left as measured. The
+#: puppet's extremes matter more than the prior's view of them.
+MAX_REPLACED = 0.15
 
 
 @dataclass(frozen=True)
@@ -75,8 +84,9 @@ class ShapePrior:
         Each direction's standard deviation over the outlines, > 0.
     n_frames : int
         Outlines it was learnt from.
-    clip_sd : float
-        Coefficients are held within this many standard deviations.
+    clip_sd : float or None
+        Coefficients are held within this many standard deviations; None: not held (the default:
+        the outlier weights, not a bound on the shape, keep spikes out).
     k, min_outlier_px : float
         A column is an outlier beyond ``max(min_outlier_px, k × robust SD)`` of the fitted edge.
     rounds : int
@@ -88,9 +98,10 @@ class ShapePrior:
     components: tuple[float, ...]
     std: tuple[float, ...]
     n_frames: int
-    # ±5, not the usual ±3: a dozen outlines underestimate a speaker's range, and held to ±3 a wide
-    # opening beyond them lost its middle columns to a less open shape (the demo's dog r 0.991 → 0.986).
-    clip_sd: float = 5.0
+    # Free by default: a dozen outlines underestimate a speaker's range, and held to ±3 SD a wide
+    # opening beyond them lost its middle columns to a less open shape (the demo's dog r 0.991 →
+    # 0.986), held to ±5 still the "open" key shape's (the mapping's residual 0.93 SD instead of < 0.8).
+    clip_sd: Optional[float] = None
     k: float = 3.0
     min_outlier_px: float = 2.0
     rounds: int = 6
@@ -108,6 +119,8 @@ class ShapePrior:
             raise ValueError(f"rounds must be within 1..20, got {self.rounds}")
         for name in ("clip_sd", "k", "min_outlier_px"):
             v = getattr(self, name)
+            if name == "clip_sd" and v is None:
+                continue
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         m2 = 2 * self.points
@@ -242,7 +255,8 @@ def fit_shape(edges: LipEdges, prior: ShapePrior) -> tuple[np.ndarray, np.ndarra
     zx, zy, w = kernels.prior_shape(
         np.ascontiguousarray(edges.x, np.float64), np.ascontiguousarray(edges.top, np.float64),
         np.ascontiguousarray(edges.bottom, np.float64), np.asarray(edges.left, np.float64),
-        np.asarray(edges.right, np.float64), mean, comp, std, float(prior.clip_sd), float(prior.k),
+        np.asarray(edges.right, np.float64), mean, comp, std,
+        math.inf if prior.clip_sd is None else float(prior.clip_sd), float(prior.k),
         float(prior.min_outlier_px), FIT_FLOOR_PX, FIT_FLOOR_SHRINK, prior.rounds)
     return np.column_stack([zx, zy]), w
 
@@ -259,7 +273,8 @@ def constrain_with_prior(edges: LipEdges, prior: ShapePrior) -> tuple[LipEdges, 
     Returns
     -------
     edges : LipEdges
-        With outlier columns taken from the fitted shape (the input itself when none was).
+        With outlier columns taken from the fitted shape (the input itself when none was, or
+        when more than ``MAX_REPLACED`` of them would be).
     replaced : int
         Columns replaced, upper and lower edges counted apart.
     """
@@ -270,6 +285,6 @@ def constrain_with_prior(edges: LipEdges, prior: ShapePrior) -> tuple[LipEdges, 
         np.ascontiguousarray(edges.x, np.float64), np.ascontiguousarray(edges.top, np.float64),
         np.ascontiguousarray(edges.bottom, np.float64), np.ascontiguousarray(shape[:, 0]),
         np.ascontiguousarray(shape[:, 1]), float(prior.k), float(prior.min_outlier_px))
-    if replaced == 0:
-        return edges, 0
+    if replaced == 0 or replaced > MAX_REPLACED * 2 * edges.x.size:
+        return edges, 0  # nothing to cut, or not a spike: a mouth shape the outlines never showed
     return replace(edges, top=top, bottom=bottom), int(replaced)

@@ -91,6 +91,18 @@ def test_the_prior_has_unit_mean_and_orthonormal_directions(family_prior):
     assert family_prior.n_frames == 8
 
 
+def test_a_mouth_opened_wider_than_any_outline_is_left_as_measured(family_prior):
+    """The puppet's extremes are the point: a mouth two to four times as open as the widest
+    calibration outline (lower lip 24 px deep at most there), or with a thinner upper lip, is not
+    pulled back towards the outlines' shapes (the prior's linear directions cannot follow such
+    shapes: most columns disagree, which is no spike). Held to ±3 SD instead of free, the
+    coefficients would pull (20, 70) in over 25 columns."""
+    for upper, lower in ((16.0, 48.0), (20.0, 70.0), (24.0, 90.0), (4.0, 60.0)):
+        wide = _lens_edges(cx=160.0, cy=120.0, w=80.0, upper=upper, lower=lower)
+        out, replaced = constrain_with_prior(wide, family_prior)
+        assert replaced == 0 and out is wide, (upper, lower)
+
+
 def test_clean_edges_are_left_as_measured(family_prior):
     edges = _lens_edges()
     out, replaced = constrain_with_prior(edges, family_prior)
