@@ -31,8 +31,9 @@ as an active shape model does (Cootes et al.):
    further from their outlines).
 
 A spike is cut when the lip around it outvotes it: on a lens-shaped test mouth 80 px wide, a
-spike 15 px deep is cut over up to 12-15 columns; over 20 (a quarter of the lower lip) the fit is
-torn between lip and spike and the lower lip comes out a few pixels off. What a mask misses over
+spike 15 px deep is cut back to within 0.6 px over up to 12 columns; over 20 (a quarter of the
+lower lip) the fit is torn between lip and spike, would replace a third of the columns, and the
+edges are left as measured. What a mask misses over
 most of a lip is not recovered either: that is the classifier's part.
 
 Coordinates: ``x`` = column, ``y`` = row, pixel centres at integers; the prior itself has no
