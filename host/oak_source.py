@@ -89,7 +89,7 @@ class OakSource:
                 closer()
             except Exception:  # noqa: BLE001 - a lost device fails to close; it is gone either way
                 pass
-        self._pipeline = self._device = self._queue = None
+        self._pipeline = self._device = self._queue = self._config_in = None
 
     def _reopen(self) -> None:
         self.stop()
@@ -111,7 +111,9 @@ class OakSource:
         dai = self._dai
         try:
             msg = self._queue.get(datetime.timedelta(seconds=timeout))
-        except RuntimeError as exc:  # XLink errors surface as RuntimeError in depthai
+        # XLink errors surface as RuntimeError in depthai; a queue its stopped pipeline closed as
+        # MessageQueue.QueueException (not a RuntimeError).
+        except (RuntimeError, dai.MessageQueue.QueueException) as exc:
             log.error("OAK lost: %s", exc)
             self.online.clear()
             self._reopen()
@@ -138,7 +140,9 @@ class OakSource:
         if self._config_in is not None:
             try:
                 self._config_in.send(crop_config(self.config, (x, y, r.w, r.h)))
-            except RuntimeError as exc:  # the device went away: the reopened graph starts there
+            # The device went away (an XLink RuntimeError, or the closed queue's QueueException,
+            # which derives from Exception only): the next get() reopens it, at this crop.
+            except Exception as exc:  # noqa: BLE001
                 log.warning("OAK: crop move not sent (%s); the reopened device starts at it", exc)
 
     def __enter__(self) -> "OakSource":

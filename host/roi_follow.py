@@ -37,10 +37,12 @@ class RoiFollower:
     frame_size : (W, H)
         The ROI stays inside the frame.
     max_step_px : int
-        Largest move per frame along each axis.
+        Largest move per frame along each axis (at least ``multiple``).
     multiple : int
-        The ROI's origin stays on multiples of this (2 where an ImageManip crops NV12): a move
-        is then at least this far.
+        The ROI's origin stays on multiples of this (2 where an ImageManip crops NV12): the lips'
+        offset is rounded to a multiple (an offset under half of one does not move it, so the ROI
+        does not rock between two positions), and the push outwards of a mouth wider than the ROI
+        is one multiple.
     """
 
     roi: Roi
@@ -50,8 +52,8 @@ class RoiFollower:
     multiple: int = 1
 
     def __post_init__(self) -> None:
-        if self.max_step_px < 1:
-            raise ValueError("max_step_px must be >= 1")
+        if self.max_step_px < max(1, self.multiple):
+            raise ValueError(f"max_step_px must be >= 1 and >= multiple, got {self.max_step_px}")
         if self.multiple < 1 or self.roi.x % self.multiple or self.roi.y % self.multiple:
             raise ValueError(f"the ROI's origin must be a multiple of {self.multiple}, got {self.roi}")
         self.home = self.roi
@@ -69,18 +71,19 @@ class RoiFollower:
         # Centre of the lips' bounding box vs the ROI's centre, in pixels.
         dx = 0.5 * (xs.min() + xs.max()) - 0.5 * (r.w - 1)
         dy = 0.5 * (ys.min() + ys.max()) - 0.5 * (r.h - 1)
-        step = np.clip(np.round([dx, dy]), -self.max_step_px, self.max_step_px).astype(int)
+        q = self.multiple
+        step = np.clip(np.round(np.array([dx, dy]) / q) * q, -self.max_step_px, self.max_step_px).astype(int)
+        step -= step % q * np.sign(step)  # clipped to max_step_px: back onto a multiple (towards 0)
         # Where the lips touch a border but are centred (a mouth wider than the ROI), push outwards.
         if step[0] == 0 and (xs.min() == 0) != (xs.max() == r.w - 1):
-            step[0] = -1 if xs.min() == 0 else 1
+            step[0] = -q if xs.min() == 0 else q
         if step[1] == 0 and (ys.min() == 0) != (ys.max() == r.h - 1):
-            step[1] = -1 if ys.min() == 0 else 1
-        q = self.multiple
-        if q > 1:  # at least one multiple in the direction of the move, else to the nearest one
-            step = np.sign(step) * np.maximum(q, q * np.round(np.abs(step) / q)).astype(int)
+            step[1] = -q if ys.min() == 0 else q
         w, h = self.frame_size
-        x = int(np.clip(r.x + step[0], 0, (w - r.w) // q * q))
-        y = int(np.clip(r.y + step[1], 0, (h - r.h) // q * q))
+        # From the frame's ROI where it moves; an axis it does not move keeps the ROI asked for
+        # (a frame cut before that move must not undo it). On multiples of q, inside the frame.
+        x = self.roi.x if step[0] == 0 else int(np.clip((r.x + step[0]) // q * q, 0, (w - r.w) // q * q))
+        y = self.roi.y if step[1] == 0 else int(np.clip((r.y + step[1]) // q * q, 0, (h - r.h) // q * q))
         if (x, y) != (self.roi.x, self.roi.y):
             self.roi = Roi(x, y, r.w, r.h)
             self.moves += 1

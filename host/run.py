@@ -17,7 +17,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from lipcap.errors import ConfigError
+from lipcap.errors import ConfigError, LipcapError
 from lipcap.firmware_pipeline.config import PipelineConfig
 from lipcap.histogram import DurationHistogram
 from lipcap.link.codec import (FLAG_FOUND, FLAG_HELD, STATUS_NO_LIPS, STATUS_SHUTDOWN, coeffs, hello,
@@ -66,6 +66,11 @@ def device_config(calib: LipCalibration, fps: float = 15.0) -> PipelineConfig:
     except ValueError as exc:
         raise ConfigError(f"the calibration's ROI cannot be cropped by the ImageManip ({exc}); recalibrate "
                           "(lipcap calibrate thresholds keeps the ROI even)") from None
+
+
+#: Frames after which a crop move no frame has shown yet is sent again (the graph's queues hold far
+#: fewer; a move sent while the device was gone is otherwise lost).
+RESEND_AFTER_FRAMES = 30
 
 
 def _open_source(text: str, calib: LipCalibration, fast: bool, faults=None, play_fps=None, loop=False,
@@ -163,6 +168,7 @@ def main_run(args: argparse.Namespace) -> int:
     roi_applied = True  # the graph crops, on the OAK as in the simulator
     # The graph crops on even pixels (NV12 on the OAK): the followed ROI moves in steps of 2.
     follower = RoiFollower(calib.roi, calib.frame_size, multiple=2) if args.follow_roi else None
+    asked_seq = 0  # the frame after which the follower's ROI was last sent to the graph
     if follower is not None:
         print("lipcap run: --follow-roi: the graph's crop follows the lips (runtime ImageManip "
               "configurations)", file=sys.stderr)
@@ -229,14 +235,21 @@ def main_run(args: argparse.Namespace) -> int:
             last_seq = frame.seq
             t1 = time.perf_counter()
             # A followed crop: the ROI this frame was cut with (frames in flight keep the old one).
-            frame_roi = None if follower is None else (
-                follower.roi if frame.crop_origin is None else Roi(*frame.crop_origin, calib.roi.w, calib.roi.h))
+            frame_roi = None
+            if follower is not None:
+                if frame.crop_origin is None:
+                    raise LipcapError(f"{source.name} did not say where it cropped a frame: cannot follow the ROI")
+                frame_roi = Roi(*frame.crop_origin, calib.roi.w, calib.roi.h)
             res = extractor(frame.image, roi_applied=roi_applied, t=frame.timestamp_s, timings=parts,
                             roi=frame_roi)
             if follower is not None:
                 asked = follower.roi
                 if follower.update(res.has_lip_regions, res.at_roi_edge, res.mask, roi=frame_roi) != asked:
                     source.move_crop(follower.roi.x, follower.roi.y)
+                    asked_seq = frame.seq
+                elif frame_roi != follower.roi and frame.seq - asked_seq > RESEND_AFTER_FRAMES:
+                    source.move_crop(follower.roi.x, follower.roi.y)  # lost on the way (a reconnect)
+                    asked_seq = frame.seq
             light_limited += res.light_limited
             at_edge += res.at_roi_edge
             t2 = time.perf_counter()

@@ -273,6 +273,7 @@ def test_run_moves_the_graphs_crop_after_a_slipping_rig(tmp_path):
     from lipcap.demo import calibrate_from_recording
     from lipcap.hil_sim.recording import open_recording, write_metadata
     from lipcap.host.calib import LipCalibration
+    from lipcap.host.metrics import contour_error
 
     d = tmp_path / "models"
     d.mkdir()
@@ -293,10 +294,17 @@ def test_run_moves_the_graphs_crop_after_a_slipping_rig(tmp_path):
     for name, extra in (("fixed", []), ("followed", ["--follow-roi"])):
         out, stats = tmp_path / f"{name}.jsonl", tmp_path / f"{name}.json"
         assert main(["run", "--source", f"sim:{slipped}", "--calib", str(d / "calib.json"), "--model",
-                     str(d / "lip_model.npz"), "--fast", "--out", str(out), "--stats", str(stats), *extra]) == 0
+                     str(d / "lip_model.npz"), "--fast", "--contours", "--out", str(out), "--stats", str(stats),
+                     *extra]) == 0
         lines[name] = [json.loads(s) for s in out.read_text().splitlines()][-40:]  # after the drift
         summary = json.loads(stats.read_text())
+    # The followed run's contours are where the lips are in the slipped picture: each frame placed
+    # with the crop it was cut with (the contours are in whole-frame pixels).
+    errors = [contour_error(np.asarray(x["contour"]), np.asarray(truth[x["frame"]]["outline"]) - [0, drift])
+              for x in lines["followed"] if x["found"]]
+    assert np.median(errors) < 0.5, np.median(errors)
     assert summary["crop"] == "graph, followed" and summary["roi_offset"][1] <= -8 and summary["roi_moves"] > 0
+    assert summary["roi_offset"][1] > -drift - 20  # it followed the lips, it did not run off
     edge = {k: sum(bool(x.get("at_roi_edge")) for x in v) for k, v in lines.items()}
     found = {k: sum(x["found"] for x in v) for k, v in lines.items()}
     print(f"slipping rig through the graph: last 40 frames at the ROI edge {edge}, found {found}, crop moved "
@@ -322,7 +330,9 @@ def test_the_simulator_crops_in_the_graph_as_the_oak_does(tmp_path, capsys):
         out, stats = tmp_path / f"{name}.jsonl", tmp_path / f"{name}.json"
         assert main(["run", "--source", f"sim:{bundled_recording()}", *common, "--model", str(d / "lip_model.npz"),
                      "--fast", "--contours", "--out", str(out), "--stats", str(stats), *extra]) == 0
-        assert json.loads(stats.read_text())["crop"] == name
+        summary = json.loads(stats.read_text())
+        assert summary["crop"] == name
+        assert summary.get("roi_moves", 0) == 0  # the lips never reach the ROI's border here
         runs[name] = [json.loads(s) for s in out.read_text().splitlines()]
     assert main(["extract", str(bundled_recording()), *common, "--out", str(tmp_path / "x.jsonl")]) == 0
     extracted = [json.loads(s) for s in (tmp_path / "x.jsonl").read_text().splitlines()]

@@ -18,8 +18,17 @@ FPS = 10.0
 
 
 def _lipcap(*args):
-    return subprocess.run([sys.executable, "-m", "lipcap.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=300)
+    # depthai 3.12.0's host ImageManip sometimes damages the heap (README "The device side",
+    # scripts/repro_depthai_heap.py): a run killed by SIGABRT/SIGSEGV is run again, at most twice,
+    # saying so, as .ci/run does for the test process itself. Any other failure is the test's.
+    for attempt in range(1, 4):
+        r = subprocess.run([sys.executable, "-m", "lipcap.cli", *map(str, args)], capture_output=True, text=True,
+                           timeout=300)
+        if r.returncode not in (-6, -11):
+            return r
+        print(f"lipcap {args[0]} died of signal {-r.returncode} (a native crash, not a failure) on try "
+              f"{attempt} of 3: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else ''}", file=sys.stderr)
+    return r
 
 
 @pytest.fixture(scope="module")

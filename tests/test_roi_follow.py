@@ -118,7 +118,7 @@ def test_a_roi_on_even_pixels_moves_in_even_steps():
     f = RoiFollower(Roi(10, 10, 40, 20), (61, 40), multiple=2)
     top = np.zeros((20, 40), bool)
     top[0:8, 10:31] = True  # lips half a pixel right of the middle, leaving through the top
-    assert f.update(True, True, top) == Roi(10, 6, 40, 20)  # the 1 px right rounds to none; 4 up
+    assert f.update(True, True, top) == Roi(10, 6, 40, 20)  # half a pixel right rounds to none; 4 up
     right = np.zeros((20, 40), bool)
     right[5:15, 30:40] = True
     for _ in range(10):
@@ -126,6 +126,33 @@ def test_a_roi_on_even_pixels_moves_in_even_steps():
     assert f.roi.x == 20 and f.roi.x % 2 == 0  # 61 - 40 = 21: the last even origin inside
     with pytest.raises(ValueError, match="multiple of 2"):
         RoiFollower(Roi(11, 10, 40, 20), (61, 40), multiple=2)
+
+
+def test_an_even_roi_does_not_rock_between_two_positions():
+    """Lips 1 px right of the middle, pinned against the top of the frame (so always at the ROI's
+    edge): with even steps the ROI must not go 2 px right, 2 px left, … for ever."""
+    f = RoiFollower(Roi(20, 0, 40, 20), (100, 40), multiple=2)
+    mask = np.zeros((20, 40), bool)
+    mask[0:10, 11:30] = True  # centre column 20.5 vs the ROI's 19.5: 1 px right
+    for _ in range(8):
+        f.update(True, True, mask)
+    assert f.moves == 0 and f.roi == Roi(20, 0, 40, 20)
+
+
+def test_a_frame_cut_before_a_move_does_not_undo_it():
+    """Frames in flight were cut at the old ROI: one asking to move up moves the ROI from there
+    (not again from the ROI already asked for), and a later one that does not move does not
+    send it back."""
+    f = RoiFollower(Roi(20, 20, 40, 20), (100, 80), multiple=2)
+    old = Roi(20, 20, 40, 20)
+    up = np.zeros((20, 40), bool)
+    up[0:8, 10:30] = True
+    for _ in range(3):  # three frames cut at the old ROI, all saying "up"
+        assert f.update(True, True, up, roi=old) == Roi(20, 16, 40, 20)
+    assert f.moves == 1
+    both = np.zeros((20, 40), bool)
+    both[:, 10:30] = True  # touching top and bottom, centred: no move on either axis
+    assert f.update(True, True, both, roi=old) == Roi(20, 16, 40, 20) and f.moves == 1
 
 
 def test_a_moved_roi_must_keep_its_size(calibrated):
