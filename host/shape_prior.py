@@ -71,7 +71,7 @@ MAX_REPLACED = 0.15
 
 @dataclass(frozen=True)
 class ShapePrior:
-    """A similarity-free lip shape model of a few calibration outlines (module docstring).
+    """A lip shape model of a few calibration outlines, blind to shift, rotation and scale (module docstring).
 
     Attributes
     ----------
