@@ -54,6 +54,7 @@ class ProvisionalContour:
         self.images: list[np.ndarray] = []
         self.extractor = None
         self.note: str | None = None
+        self.ready = threading.Event()  # set once the calibration has ended, either way
         self._thread: threading.Thread | None = None
 
     def _calibrate(self, images) -> None:
@@ -76,6 +77,8 @@ class ProvisionalContour:
         except LipcapError as exc:
             self.note = str(exc)
             print(f"lipcap enroll: preview: no provisional contour ({exc})", file=sys.stderr)
+        finally:
+            self.ready.set()
 
     def __call__(self, view: PreviewView) -> PreviewView:
         if self.extractor is None:
