@@ -28,10 +28,11 @@ def _drain(q, n, timeout):
 def _assert_all_but_replaced(seqs, first, count, replaced):
     """Every pose of a stream arrived, in order, except those the sender replaced by a newer one
     (latest wins: a test thread descheduled on a loaded machine sends two at once). The last
-    pose always arrives."""
+    pose always arrives. Replacements stay few: at most a tenth of the stream (5 of 120 were seen
+    on a 2-core machine with a CPU hog beside the suite), at least 3."""
     assert seqs == sorted(set(seqs)) and set(seqs) <= set(range(first, first + count))
     assert seqs[-1] == first + count - 1
-    assert len(seqs) + replaced >= count and replaced <= 3, (seqs, replaced)
+    assert len(seqs) + replaced >= count and replaced <= max(3, count // 10), (seqs, replaced)
 
 
 def _stream(tx, first, count, rate):
