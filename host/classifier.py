@@ -364,8 +364,43 @@ class ProbabilityLUT:
         return self.probability(image) >= self.cut
 
 
+#: A vertical run of mask pixels at most this tall is a thin lip: all of it is learnt from (see
+#: :func:`fit_classifier`). Chosen before measuring, as the height of a thin upper lip in a
+#: 320×240 view; 6-10 px all help the FG-NET stills (``lipcap footage evaluate``).
+THIN_LIP_PX = 6
+
+
+def thin_runs(mask: np.ndarray, max_height: int) -> np.ndarray:
+    """Pixels of a mask's vertical runs at most ``max_height`` pixels tall.
+
+    Parameters
+    ----------
+    mask : ndarray, shape (H, W), bool
+    max_height : int
+        0: none.
+
+    Returns
+    -------
+    ndarray, shape (H, W), bool
+        ``True`` where a pixel of ``mask`` belongs to a run of consecutive mask pixels down
+        its column (row index increasing) of ``max_height`` or fewer.
+    """
+    m = np.asarray(mask, dtype=bool)
+    h = m.shape[0]
+    above, below = np.zeros(m.shape, np.int32), np.zeros(m.shape, np.int32)
+    run = np.zeros(m.shape[1], np.int32)
+    for y in range(h):  # run length so far from the top (a row at a time, all columns at once)
+        run = np.where(m[y], run + 1, 0)
+        above[y] = run
+    run[:] = 0
+    for y in range(h - 1, -1, -1):
+        run = np.where(m[y], run + 1, 0)
+        below[y] = run
+    return m & (above + below - 1 <= max_height)
+
+
 def fit_classifier(images, masks, k_lip: int = 1, k_other: int = 4, max_samples: int = 20000,
-                   seed: int = 0, smooth_sigma: float = 1.0) -> ColourClassifier:
+                   seed: int = 0, smooth_sigma: float = 1.0, thin_lip_px: int = THIN_LIP_PX) -> ColourClassifier:
     """Learn a :class:`ColourClassifier` from ROI crops and their lip masks.
 
     Parameters
@@ -380,9 +415,14 @@ def fit_classifier(images, masks, k_lip: int = 1, k_other: int = 4, max_samples:
         Colours drawn (seeded) from each class for EM.
     smooth_sigma : float
         Stored blur of the posterior map (pixels).
+    thin_lip_px : int
+        Where a column's lip pixels form a run this tall or less, the whole run is lip samples.
 
-    The pixels one step from the mask's edge are left out of both classes:
-    they mix lip and skin, and belong to neither model.
+    The pixels one step from the mask's edge are left out of both classes: they mix lip and
+    skin, and belong to neither model. Except where the lip is thin (``thin_lip_px``): a 2-4 px
+    upper lip is nearly all edge, and without its edge pixels the lip model learns only the
+    lower lip's colour and calls a pale upper lip skin (FG-NET stills: the contour then
+    follows the teeth).
 
     Raises
     ------
@@ -395,7 +435,10 @@ def fit_classifier(images, masks, k_lip: int = 1, k_other: int = 4, max_samples:
     for img, m in zip(images, masks):
         m8 = m.astype(np.uint8)
         lab = bgr_to_lab(img).reshape(-1, 3)
-        lip.append(lab[cv2.erode(m8, kernel).ravel().astype(bool)])
+        keep = cv2.erode(m8, kernel).astype(bool)
+        if thin_lip_px > 0:
+            keep |= thin_runs(m, thin_lip_px)
+        lip.append(lab[keep.ravel()])
         other.append(lab[~cv2.dilate(m8, kernel).ravel().astype(bool)])
     lip_x, other_x = np.concatenate(lip), np.concatenate(other)
     if len(lip_x) < 100 or len(other_x) < 100:

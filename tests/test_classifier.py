@@ -9,7 +9,7 @@ from lipcap.calibration.thresholds import LabelledFrame, calibrate_thresholds
 from lipcap.errors import DatasetError, FileFormatError
 from lipcap.hil_sim.synth import generate_sequence
 from lipcap.host.calib import LipCalibration
-from lipcap.host.classifier import ProbabilityLUT, bgr_to_lab, fit_classifier, fit_mixture
+from lipcap.host.classifier import ProbabilityLUT, bgr_to_lab, fit_classifier, fit_mixture, thin_runs
 from lipcap.host.extract import Extractor
 from lipcap.host.metrics import mask_iou
 from lipcap.host.threshold import lip_mask
@@ -131,3 +131,41 @@ def test_fit_classifier_refuses_empty_masks(frames):
     f = frames[0]
     with pytest.raises(DatasetError, match="too few pixels"):
         fit_classifier([f.image], [np.zeros(f.mask.shape, bool)])
+
+
+def test_thin_runs_are_the_short_vertical_runs():
+    m = np.zeros((12, 3), bool)
+    m[1:3, 0] = True  # 2 tall
+    m[2:9, 1] = True  # 7 tall
+    m[0:2, 2] = m[5:11, 2] = True  # 2 and 6 tall
+    got = thin_runs(m, 6)
+    assert got[:, 0].tolist() == m[:, 0].tolist() and not got[:, 1].any()
+    assert got[:, 2].tolist() == m[:, 2].tolist()
+    assert not thin_runs(m, 0).any() and (thin_runs(m, 7) == m).all()
+
+
+def test_a_thin_upper_lip_is_learnt_not_eroded_away():
+    """A 2 px upper lip paler than the lower lip: the 3×3 erosion that drops the mixed edge
+    pixels drops all of it, and the lip model then calls it skin; kept whole, it is lip."""
+    rng = np.random.default_rng(7)
+
+    def frame():
+        img = np.empty((60, 90, 3), np.float64)
+        img[:] = (130, 150, 200)  # skin, BGR
+        mask = np.zeros((60, 90), bool)
+        img[22:24, 15:75], mask[22:24, 15:75] = (122, 125, 192), True  # thin pale upper lip
+        img[24:30, 19:71] = (50, 45, 70)  # the mouth opening
+        img[30:42, 15:75], mask[30:42, 15:75] = (90, 80, 170), True  # lower lip, 12 px
+        return np.clip(img + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8), mask
+
+    images, masks = zip(*(frame() for _ in range(3)))
+    test, _ = frame()
+
+    def lip_share(clf, rows):
+        lab = bgr_to_lab(test[rows, 20:70]).reshape(-1, 3).astype(np.float64)
+        return float(np.mean(clf.posterior(lab) >= 0.5))
+
+    kept, eroded = fit_classifier(images, masks), fit_classifier(images, masks, thin_lip_px=0)
+    assert lip_share(kept, slice(22, 24)) > 0.9 and lip_share(eroded, slice(22, 24)) < 0.1
+    for clf in (kept, eroded):
+        assert lip_share(clf, slice(32, 40)) > 0.99 and lip_share(clf, slice(2, 15)) < 0.01
