@@ -365,8 +365,9 @@ class ProbabilityLUT:
 
 
 #: A vertical run of mask pixels at most this tall is a thin lip: all of it is learnt from (see
-#: :func:`fit_classifier`). Chosen before measuring, as the height of a thin upper lip in a
-#: 320×240 view; 6-10 px all help the FG-NET stills (``lipcap footage evaluate``).
+#: :func:`fit_classifier`). In pixels, not a share of the mouth, like the 1 px erosion it spares:
+#: a run of n pixels keeps n - 2 of them. Chosen before measuring, as the height of a thin upper
+#: lip in a 320×240 view; 6-10 px all help the FG-NET stills (``lipcap footage evaluate``).
 THIN_LIP_PX = 6
 
 
