@@ -41,7 +41,8 @@ class ProvisionalContour:
 
     Called in the preview's thread with each view it shows (never in the recording loop). It
     keeps frames of the schedule's first step (at rest); when that step ends, a background thread
-    finds their lip masks automatically and fits the HSI box to them (1–2 s here);
+    finds their lip masks automatically and fits the HSI box to them (1.4 s on an idle 2-core
+    machine, over 6 s beside two busy processes; :attr:`ready` is set when it ends, either way);
     from then on each view gets the contour extracted with that provisional calibration. If the
     rest frames show no lips, the preview says so once on stderr and shows no contour; the
     enrolment itself does not depend on it.
