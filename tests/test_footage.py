@@ -135,3 +135,51 @@ def test_polygon_mask_refuses_a_malformed_polygon():
     for bad in (np.zeros((2, 2)), np.zeros((4, 3)), np.array([[0, 0], [5, np.nan], [5, 5]])):
         with pytest.raises(InputArrayError):
             polygon_mask((10, 10), bad)
+
+
+@pytest.mark.parametrize("which, names", [("portraits", "F, G"), ("selfie", "H, I, J, K")])
+def test_evaluate_names_the_annotators_of_the_new_sets(tmp_path, which, names):
+    test_evaluate_names_the_annotators_when_one_drew_nothing(tmp_path, which, names)
+
+
+def test_portraits_and_selfie_are_drawn_twice_blind():
+    from lipcap.hil_sim.annotations import annotator_spread
+    from lipcap.hil_sim.footage import PORTRAIT_ANNOTATIONS, SELFIE_ANNOTATIONS, by_placement
+
+    people = load_annotations(PORTRAIT_ANNOTATIONS)
+    assert [a.frame for a in people] == [1, 2, 3, 4, 5] and {a.placement for a in people} == {"people"}
+    selfie = by_placement(load_annotations(SELFIE_ANNOTATIONS))
+    assert {k: [a.frame for a in g] for k, g in selfie.items()} == {"neutral": [0, 6, 12],
+                                                                   "grin": [30, 42, 58, 66, 70]}
+    pairs = {66: ["I", "J"], 70: ["H", "K"]}  # the rest of the selfie by H and I
+    for anns, (h, w) in ((people, (512, 512)), (sum(selfie.values(), []), (540, 960))):
+        for a in anns:
+            assert sorted(a.by) == (["F", "G"] if a.placement == "people" else pairs.get(a.frame, ["H", "I"]))
+            assert 60 < a.width < 160  # lips ~80-140 px wide in these frames
+            assert (a.outer >= 0).all() and (a.outer[:, 0] < w).all() and (a.outer[:, 1] < h).all()
+            # Two people drawing blind agree to a few % of the width (each frame's own check).
+            assert annotator_spread(a) < 0.05 * a.width, a.frame
+    # The open mouths carry their opening; the pressed lips and the closed frames do not.
+    assert [a.inner is not None for a in people] == [True, True, False, False, True]
+    assert [a.inner is not None for a in selfie["neutral"]] == [False] * 3
+    assert all(a.inner is not None for a in selfie["grin"] if a.frame != 70)
+
+
+def test_read_frames_decodes_in_order_and_names_frames_it_cannot_reach(tmp_path):
+    import cv2
+
+    from lipcap.errors import DatasetError
+    from lipcap.hil_sim.footage import read_frames, read_video
+
+    path = tmp_path / "v.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (64, 48))
+    for k in range(12):
+        writer.write(np.full((48, 64, 3), 20 * k, np.uint8))
+    writer.release()
+    every = read_video(path)
+    got = read_frames(path, [9, 2, 5])
+    assert sorted(got) == [2, 5, 9] and all(np.array_equal(got[k], every[k]) for k in got)
+    # Each frame is the one of its number: its grey level grows with it (within JPEG's error).
+    assert [round(float(got[k].mean()) / 20) for k in (2, 5, 9)] == [2, 5, 9]
+    with pytest.raises(DatasetError, match=r"frames \[12, 40\] could not be decoded \(only 12"):
+        read_frames(path, [3, 12, 40])
