@@ -23,8 +23,11 @@ as an active shape model does (Cootes et al.):
    :func:`lipcap.host.shape_fit.constrain_edges`, every edge column whose vertical residual from
    the fitted shape's edge exceeds ``max(min_outlier_px, k × 1.4826 × MAD)`` takes that edge, in
    one pass (a replaced edge that would cross the other lip's is held at it), unless more than
-   ``MAX_REPLACED`` of the columns would be: that is a mouth shape beyond the outlines' range,
-   not a spike, and it is left as measured. Every other column keeps its measured sub-pixel edge:
+   ``MAX_PULLED_IN`` of the columns would be moved inward (towards the other lip) or more than
+   ``MAX_REPLACED`` moved at all: that is a mouth shape beyond the outlines' range, not a spike,
+   and it is left as measured. (Outward moves restore lip the mask missed — the classifier's
+   usual failure on real lips, a thin upper lip over a grin's dark corners — and may be more.)
+   Every other column keeps its measured sub-pixel edge:
    the prior is far smoother than a lip. Columns are replaced
    only beyond ``min_outlier_px`` (2 px): closer, the prior of a dozen outlines is no better than
    the scan (on sharp synthetic frames a 1 px floor moved the calibration's own contours 16 %
@@ -33,8 +36,9 @@ as an active shape model does (Cootes et al.):
 A spike is cut when the lip around it outvotes it: on a lens-shaped test mouth 80 px wide, a
 spike 15 px deep is cut back to within 0.6 px over up to 12 columns; over 20 (a quarter of the
 lower lip) the fit is torn between lip and spike, would replace a third of the columns, and the
-edges are left as measured. What a mask misses over
-most of a lip is not recovered either: that is the classifier's part.
+edges are left as measured. An upper lip the mask missed (its edge 8 px low) over 20 to 30 of
+the 79 columns is restored to within 0.8 px; over 35, not. What a mask misses over most of a lip
+is not recovered either: that is the classifier's part.
 
 Coordinates: ``x`` = column, ``y`` = row, pixel centres at integers; the prior itself has no
 units (shapes of unit size), so it holds in any frame the edges are given in.
@@ -62,11 +66,19 @@ from .edge_profiles import resample_halves
 FIT_FLOOR_PX, FIT_FLOOR_SHRINK = 8.0, 0.6
 
 
-#: A fit that would replace more than this fraction of the edge columns is not cutting a spike (a
-#: spike is a minority of columns) but disagreeing with a mouth shape beyond the outlines' range
-#: (a wider opening than any calibration frame): the edges are then left as measured. The
-#: puppet's extremes matter more than the prior's view of them.
-MAX_REPLACED = 0.15
+#: A fit that would move more than this fraction of the edge columns inward (towards the other
+#: lip) is not cutting a spike (a spike is a minority of columns) but disagreeing with a mouth
+#: shape beyond the outlines' range (a wider opening than any calibration frame, which the prior
+#: would pull back): the edges are then left as measured. The puppet's extremes matter more than
+#: the prior's view of them.
+MAX_PULLED_IN = 0.15
+
+#: The most of the edge columns a fit may replace at all. Moving an edge outward restores lip the
+#: mask missed, and a thin upper lip is missed over a quarter of a grin (the py-feat selfie's frame
+#: 42: 15.7 % of the columns, 6 of them inward; session 13, when this bound was split from the
+#: inward one: no annotated frame worse, 42 1.9 -> 0.8 %, FG-NET 2683 5.4 -> 4.7 %). Beyond this
+#: much the fit is torn between lip and miss.
+MAX_REPLACED = 0.3
 
 
 @dataclass(frozen=True)
@@ -274,8 +286,8 @@ def constrain_with_prior(edges: LipEdges, prior: ShapePrior) -> tuple[LipEdges, 
     Returns
     -------
     edges : LipEdges
-        With outlier columns taken from the fitted shape (the input itself when none was, or
-        when more than ``MAX_REPLACED`` of them would be).
+        With outlier columns taken from the fitted shape (the input itself when none was, when
+        more than ``MAX_PULLED_IN`` of them would move inward, or more than ``MAX_REPLACED`` at all).
     replaced : int
         Columns replaced, upper and lower edges counted apart.
     """
@@ -286,6 +298,8 @@ def constrain_with_prior(edges: LipEdges, prior: ShapePrior) -> tuple[LipEdges, 
         np.ascontiguousarray(edges.x, np.float64), np.ascontiguousarray(edges.top, np.float64),
         np.ascontiguousarray(edges.bottom, np.float64), np.ascontiguousarray(shape[:, 0]),
         np.ascontiguousarray(shape[:, 1]), float(prior.k), float(prior.min_outlier_px))
-    if replaced == 0 or replaced > MAX_REPLACED * 2 * edges.x.size:
+    columns = 2 * edges.x.size
+    pulled_in = int(np.count_nonzero(top > edges.top) + np.count_nonzero(bottom < edges.bottom))
+    if replaced == 0 or pulled_in > MAX_PULLED_IN * columns or replaced > MAX_REPLACED * columns:
         return edges, 0  # nothing to cut, or not a spike: a mouth shape the outlines never showed
     return replace(edges, top=top, bottom=bottom), int(replaced)

@@ -103,6 +103,32 @@ def test_a_mouth_opened_wider_than_any_outline_is_left_as_measured(family_prior)
         assert replaced == 0 and out is wide, (upper, lower)
 
 
+@pytest.mark.parametrize("width", [20, 26, 30])
+def test_a_lip_the_mask_missed_over_a_third_of_its_columns_is_restored(family_prior, width):
+    """More columns than a spike may take (MAX_PULLED_IN) move, but outward: lip restored, not a
+    wide mouth pulled in. (The old single bound of 15 % left 26 and 30 columns as measured.)"""
+    clean = _lens_edges(cx=150.0, cy=110.0, w=80.0, upper=12.0, lower=17.0)
+    top = clean.top.copy()
+    at = slice(clean.x.size - 5 - width, clean.x.size - 5)  # the right part of the upper lip
+    top[at] += 8.0  # its edge 8 px low: the thin lip over the corner called skin
+    out, replaced = constrain_with_prior(replace(clean, top=top), family_prior)
+    assert replaced == width
+    assert np.abs(out.top[at] - clean.top[at]).max() < 1.0
+    others = np.ones(clean.x.size, bool)
+    others[at] = False
+    assert np.array_equal(out.top[others], top[others]) and np.array_equal(out.bottom, clean.bottom)
+
+
+def test_a_lip_missed_over_half_its_columns_is_left_as_measured(family_prior):
+    """Beyond MAX_REPLACED the fit is torn between lip and miss: nothing is replaced."""
+    clean = _lens_edges(cx=150.0, cy=110.0, w=80.0, upper=12.0, lower=17.0)
+    top = clean.top.copy()
+    top[clean.x.size - 45 : clean.x.size - 5] += 8.0
+    missed = replace(clean, top=top)
+    out, replaced = constrain_with_prior(missed, family_prior)
+    assert replaced == 0 and out is missed
+
+
 def test_clean_edges_are_left_as_measured(family_prior):
     edges = _lens_edges()
     out, replaced = constrain_with_prior(edges, family_prior)
