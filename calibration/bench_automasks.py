@@ -64,14 +64,18 @@ def rig_view(annotations, frame_shape):
 
 
 def real_sets(cache=None):
-    """``(name, frames, annotations)`` of each real set: the py-feat clip (frames by number) and the
-    FG-NET stills (rig-like views round the mouth, :func:`lipcap.hil_sim.footage.rig_views`)."""
+    """``(name, frames, annotations)`` of each real set: the py-feat clip (frames by number), the
+    FG-NET stills (rig-like views round the mouth, :func:`lipcap.hil_sim.footage.rig_views`) and
+    the py-feat selfie's annotated frames. (Not the portraits: five people, one photo each, share
+    no calibration.)"""
     from lipcap.hil_sim import footage
 
     yield "py-feat", footage.read_video(footage.fetch_clip(cache)), footage.load_annotations()
     views, anns = footage.rig_views(footage.read_stills(footage.fetch_stills(cache)),
                                     footage.load_annotations(footage.STILL_ANNOTATIONS))
     yield "FG-NET", views, anns
+    anns = footage.load_annotations(footage.SELFIE_ANNOTATIONS)
+    yield "selfie", footage.read_frames(footage.fetch_selfie(cache), [a.frame for a in anns]), anns
 
 
 def real_rows(cache=None, sets=None):
@@ -123,7 +127,7 @@ def main_bench_automasks(args: argparse.Namespace) -> int:
     except DatasetError as exc:
         print(f"real footage skipped: {exc}", file=sys.stderr)
         return 0
-    print("real (py-feat clip and FG-NET stills, each annotated frame held out within its placement; "
+    print("real (py-feat clip, FG-NET stills and py-feat selfie, each annotated frame held out within its placement; "
           "error in % of the lip width against the annotators' consensus):")
     print(f"{'set':>7} {'frame':>5} {'placement':>9} {'IoU':>6} {'conf':>5} {'hand masks':>11} {'auto masks':>11}")
     fmt = lambda v: f"{v:10.2f}%" if v is not None else "  not found"  # noqa: E731

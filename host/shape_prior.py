@@ -27,6 +27,14 @@ as an active shape model does (Cootes et al.):
    ``MAX_REPLACED`` moved at all: that is a mouth shape beyond the outlines' range, not a spike,
    and it is left as measured. (Outward moves restore lip the mask missed — the classifier's
    usual failure on real lips, a thin upper lip over a grin's dark corners — and may be more.)
+   Where an edge **jumps** (more than ``JUMP_PX`` between neighbouring columns: a lip the mask
+   missed, or a leak into the chin, starts there), the robust fit can settle between the two
+   sides. So each run of columns between jumps (at most ``MAX_BRIDGED`` of them; the ends run to
+   the corners) is also tried as the outlier: bridged by a straight line and the prior fitted to
+   that; the fit kept is the one whose median vertical distance to the *measured* edges (all
+   columns, both lips) is lowest, a bridged one only when it is below ``BETTER_BY`` of the plain
+   fit's (least median of squares over a few structured hypotheses: the prior, fitted to most of
+   the mouth, says which side of a jump is lip). The replacement above then uses that fit.
    Every other column keeps its measured sub-pixel edge:
    the prior is far smoother than a lip. Columns are replaced
    only beyond ``min_outlier_px`` (2 px): closer, the prior of a dozen outlines is no better than
@@ -34,10 +42,10 @@ as an active shape model does (Cootes et al.):
    further from their outlines).
 
 A spike is cut when the lip around it outvotes it: on a lens-shaped test mouth 80 px wide, a
-spike 15 px deep is cut back to within 0.6 px over up to 12 columns; over 20 (a quarter of the
-lower lip) the fit is torn between lip and spike, would replace a third of the columns, and the
-edges are left as measured. An upper lip the mask missed (its edge 8 px low) over 20 to 30 of
-the 79 columns is restored to within 0.8 px; over 35, not. What a mask misses over most of a lip
+spike 15 px deep is cut back to within 0.4 px over up to 20 columns (a quarter of the lower lip;
+beyond 12 the plain fit is torn between lip and spike, and the run between its steps, tried as
+the outlier, decides); over 23, the edges are left as measured. An upper lip the mask missed (its edge 8 px low) over 20 to 30 of
+the 79 columns is restored to within 1.0 px; over 35, not. What a mask misses over most of a lip
 is not recovered either: that is the classifier's part.
 
 Coordinates: ``x`` = column, ``y`` = row, pixel centres at integers; the prior itself has no
@@ -79,6 +87,18 @@ MAX_PULLED_IN = 0.15
 #: inward one: no annotated frame worse, 42 1.9 -> 0.8 %, FG-NET 2683 5.4 -> 4.7 %). Beyond this
 #: much the fit is torn between lip and miss.
 MAX_REPLACED = 0.3
+
+#: An edge step between neighbouring columns beyond this (px) starts a run the fit also tries as
+#: the outlier. Session 13 (FG-NET stills, held out; py-feat and the selfie unchanged at 8 and 10):
+#: 6 px 3.56 -> 3.25 % but the py-feat smile's worst point 4.7 -> 5.8 %; 8 px 3.31 %.
+JUMP_PX = 8.0
+
+#: The longest run (fraction of the columns) tried as the outlier: a longer one is most of a lip.
+MAX_BRIDGED = 0.4
+
+#: A bridged fit replaces the plain one only when its median residual is at most this fraction
+#: of the plain fit's (a clear win, not noise: the runs are tried on the same few columns).
+BETTER_BY = 0.8
 
 
 @dataclass(frozen=True)
@@ -274,6 +294,67 @@ def fit_shape(edges: LipEdges, prior: ShapePrior) -> tuple[np.ndarray, np.ndarra
     return np.column_stack([zx, zy]), w
 
 
+def _model_edges(shape: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The upper and lower edge of a fitted shape ``(M, 2)`` (point 0 the left corner, M/2 the
+    right one) at columns ``x``, as :func:`lipcap.host.kernels.prior_replace` reads them."""
+    half = shape.shape[0] // 2
+    up = shape[: half + 1]
+    low = np.vstack([shape[half:], shape[:1]])
+    ou, ol = np.argsort(up[:, 0], kind="mergesort"), np.argsort(low[:, 0], kind="mergesort")
+    return np.interp(x, up[ou, 0], up[ou, 1]), np.interp(x, low[ol, 0], low[ol, 1])
+
+
+def _median_residual(edges: LipEdges, shape: np.ndarray) -> float:
+    top, bottom = _model_edges(shape, edges.x)
+    return float(np.median(np.abs(np.concatenate([edges.top - top, edges.bottom - bottom]))))
+
+
+def jump_runs(y: np.ndarray, jump: float = JUMP_PX) -> list[tuple[int, int]]:
+    """The runs ``[a, b)`` of columns between steps of an edge larger than ``jump`` px (every run
+    from the first column to the last, none when the edge has no such step).
+
+    Parameters
+    ----------
+    y : ndarray, shape (C,)
+        One edge's row per column.
+    jump : float
+    """
+    steps = np.flatnonzero(np.abs(np.diff(y)) > jump)
+    if steps.size == 0:
+        return []
+    bounds = [0, *(steps + 1).tolist(), int(y.size)]
+    return list(zip(bounds[:-1], bounds[1:]))
+
+
+def bridged(edges: LipEdges, which: str, a: int, b: int) -> LipEdges:
+    """``edges`` with columns ``[a, b)`` of the ``which`` (``"top"`` or ``"bottom"``) edge on the
+    straight line between the columns either side (the mouth corner where the run reaches an end)."""
+    y = getattr(edges, which).copy()
+    x = edges.x
+    x0, y0 = (x[a - 1], y[a - 1]) if a > 0 else (edges.left[0], edges.left[1])
+    x1, y1 = (x[b], y[b]) if b < x.size else (edges.right[0], edges.right[1])
+    y[a:b] = y0 + (y1 - y0) * (x[a:b] - x0) / (x1 - x0) if x1 != x0 else y0
+    return replace(edges, **{which: y})
+
+
+def fit_across_jumps(edges: LipEdges, prior: ShapePrior) -> np.ndarray:
+    """The prior's shape fitted to the edges, or to them with one run between jumps bridged where
+    that explains the measured edges clearly better (module docstring, step 2): ``(M, 2)``."""
+    shape, _ = fit_shape(edges, prior)
+    runs = [(which, a, b) for which in ("top", "bottom") for a, b in jump_runs(getattr(edges, which))
+            if b - a <= MAX_BRIDGED * edges.x.size]
+    if not runs:
+        return shape
+    plain = best = _median_residual(edges, shape)
+    chosen = shape
+    for which, a, b in runs:
+        candidate, _ = fit_shape(bridged(edges, which, a, b), prior)
+        score = _median_residual(edges, candidate)
+        if score < best:
+            best, chosen = score, candidate
+    return chosen if best < BETTER_BY * plain else shape
+
+
 def constrain_with_prior(edges: LipEdges, prior: ShapePrior) -> tuple[LipEdges, int]:
     """Replace the edge columns the prior cannot explain (module docstring).
 
@@ -293,7 +374,7 @@ def constrain_with_prior(edges: LipEdges, prior: ShapePrior) -> tuple[LipEdges, 
     """
     if not (np.isfinite(edges.top).all() and np.isfinite(edges.bottom).all()):
         return edges, 0  # nothing to fit a shape to (one NaN would make the whole fit NaN)
-    shape, _ = fit_shape(edges, prior)
+    shape = fit_across_jumps(edges, prior)
     top, bottom, replaced = kernels.prior_replace(
         np.ascontiguousarray(edges.x, np.float64), np.ascontiguousarray(edges.top, np.float64),
         np.ascontiguousarray(edges.bottom, np.float64), np.ascontiguousarray(shape[:, 0]),

@@ -113,7 +113,7 @@ def test_a_lip_the_mask_missed_over_a_third_of_its_columns_is_restored(family_pr
     top[at] += 8.0  # its edge 8 px low: the thin lip over the corner called skin
     out, replaced = constrain_with_prior(replace(clean, top=top), family_prior)
     assert replaced == width
-    assert np.abs(out.top[at] - clean.top[at]).max() < 1.0
+    assert np.abs(out.top[at] - clean.top[at]).max() < 1.2  # 0.7-1.0 px measured
     others = np.ones(clean.x.size, bool)
     others[at] = False
     assert np.array_equal(out.top[others], top[others]) and np.array_equal(out.bottom, clean.bottom)
@@ -129,15 +129,39 @@ def test_a_lip_missed_over_half_its_columns_is_left_as_measured(family_prior):
     assert replaced == 0 and out is missed
 
 
+def test_jump_runs_split_an_edge_at_its_steps():
+    from lipcap.host.shape_prior import jump_runs
+
+    y = np.array([10.0, 10.5, 11.0, 20.0, 20.5, 21.0, 21.5, 12.0, 12.5])
+    assert jump_runs(y, jump=8.0) == [(0, 3), (3, 7), (7, 9)]
+    assert jump_runs(y, jump=9.2) == [(0, 7), (7, 9)]  # only the 9.5-px step is a jump
+    assert jump_runs(np.linspace(0.0, 40.0, 9), jump=8.0) == []  # a steep but smooth edge has none
+
+
+def test_bridged_draws_a_line_between_the_columns_either_side_or_to_a_corner():
+    from lipcap.host.shape_prior import bridged
+
+    x = np.arange(10.0, 20.0)
+    e = LipEdges(x, np.full(10, 5.0), np.full(10, 30.0), np.array([9.0, 17.0]), np.array([20.0, 18.0]))
+    e.bottom[3:6] = 45.0
+    mid = bridged(e, "bottom", 3, 6)
+    assert np.allclose(mid.bottom, 30.0) and np.array_equal(mid.top, e.top)
+    start = bridged(e, "top", 0, 2)  # from the left corner (9, 17) to column 12's 5.0
+    assert np.allclose(start.top[:2], [17.0 - 12.0 / 3, 17.0 - 24.0 / 3]) and np.allclose(start.top[2:], 5.0)
+    end = bridged(e, "top", 8, 10)  # from column 17's 5.0 to the right corner (20, 18)
+    assert np.allclose(end.top[8:], [5.0 + 13.0 / 3, 5.0 + 26.0 / 3])
+
+
 def test_clean_edges_are_left_as_measured(family_prior):
     edges = _lens_edges()
     out, replaced = constrain_with_prior(edges, family_prior)
     assert replaced == 0 and out is edges
 
 
-# A narrow spike, and one over a seventh of the mouth's width. (At a quarter, 20 columns 15 px deep, the
-# lower lip is as much spike as lip and the fit is torn between them: see the module docstring.)
-@pytest.mark.parametrize("width", [5, 12])
+# A narrow spike, one over a seventh of the mouth's width, and one over a quarter (20 columns 15 px
+# deep: the plain robust fit is torn between lip and spike; the run between the spike's two steps,
+# tried as the outlier, explains the rest of the mouth: see the module docstring).
+@pytest.mark.parametrize("width", [5, 12, 20])
 def test_a_spike_is_cut_and_the_other_columns_keep_their_edges(family_prior, width):
     clean = _lens_edges(cx=150.0, cy=110.0, w=80.0, upper=12.0, lower=17.0)
     bottom = clean.bottom.copy()
