@@ -26,6 +26,18 @@ def test_masks_match_truth_on_synthetic_subject(frames):
     assert found.lip_lab[1] > found.skin_lab[1]  # lips redder than skin
 
 
+def test_the_same_frames_give_the_same_masks_whatever_ran_before(frames):
+    """GrabCut's k-means draws on OpenCV's global random state; lipcap seeds it per call."""
+    images = [f.image for f in frames]
+    noisy = [np.clip(im.astype(np.int16) + np.random.default_rng(k).integers(-12, 13, im.shape), 0, 255)
+             .astype(np.uint8) for k, im in enumerate(images)]  # noise: k-means' start matters
+    first = auto_lip_masks(noisy).masks
+    cv2.setRNGSeed(987)
+    cv2.randu(np.zeros((64, 64), np.float32), 0, 1)  # another user of the random state in between
+    second = auto_lip_masks(noisy).masks
+    assert all(np.array_equal(a, b) for a, b in zip(first, second))
+
+
 def test_teeth_and_cavity_are_not_lip(frames):
     f = max(frames, key=lambda f: f.shape.opening)
     assert f.shape.opening > 6
