@@ -44,9 +44,9 @@ as an active shape model does (Cootes et al.):
 A spike is cut when the lip around it outvotes it: on a lens-shaped test mouth 80 px wide, a
 spike 15 px deep is cut back to within 0.4 px over up to 20 columns (a quarter of the lower lip;
 beyond 12 the plain fit is torn between lip and spike, and the run between its steps, tried as
-the outlier, decides); over 23, the edges are left as measured. An upper lip the mask missed (its edge 8 px low) over 20 to 30 of
-the 79 columns is restored to within 1.0 px; over 35, not. What a mask misses over most of a lip
-is not recovered either: that is the classifier's part.
+the outlier, decides); over 23, the edges are left as measured. An upper lip the mask missed
+(its edge 8 px low) over 20 to 30 of the 79 columns is restored to within 1.0 px; over 35, not.
+What a mask misses over most of a lip is not recovered either: that is the classifier's part.
 
 Coordinates: ``x`` = column, ``y`` = row, pixel centres at integers; the prior itself has no
 units (shapes of unit size), so it holds in any frame the edges are given in.
