@@ -175,8 +175,9 @@ def _grabcut(image: np.ndarray, mask: np.ndarray, border: np.ndarray, iters: int
     if not (gc == cv2.GC_FGD).any():
         return mask
     bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
-    # GrabCut's k-means draws on OpenCV's (thread-global) random state: seeded here, the same frames
+    # GrabCut's k-means draws on OpenCV's random state (one per thread): seeded here, the same frames
     # give the same mask whatever ran before (unseeded, up to 133 px differed between two calls).
+    # The calling thread's OpenCV random state is left at this seed (nothing else in lipcap draws on it).
     cv2.setRNGSeed(0)
     cv2.grabCut(image, gc, None, bgd, fgd, iters, cv2.GC_INIT_WITH_MASK)
     return (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)

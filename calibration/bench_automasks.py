@@ -63,19 +63,30 @@ def rig_view(annotations, frame_shape):
     return X0, Y0, min(int(w), frame_shape[1] - X0), min(int(h), frame_shape[0] - Y0)
 
 
-def real_sets(cache=None):
-    """``(name, frames, annotations)`` of each real set: the py-feat clip (frames by number), the
-    FG-NET stills (rig-like views round the mouth, :func:`lipcap.hil_sim.footage.rig_views`) and
-    the py-feat selfie's annotated frames. (Not the portraits: five people, one photo each, share
-    no calibration.)"""
+#: The real sets the bench scores (not the portraits: five people, one photo each, share no
+#: calibration).
+REAL_SETS = ("py-feat", "FG-NET", "selfie")
+
+
+def load_real_set(name: str, cache=None):
+    """``(frames, annotations)`` of one real set: the py-feat clip (frames by number), the FG-NET
+    stills (rig-like views round the mouth, :func:`lipcap.hil_sim.footage.rig_views`) or the
+    py-feat selfie's annotated frames (fetched on first use: DatasetError when that fails)."""
     from lipcap.hil_sim import footage
 
-    yield "py-feat", footage.read_video(footage.fetch_clip(cache)), footage.load_annotations()
-    views, anns = footage.rig_views(footage.read_stills(footage.fetch_stills(cache)),
-                                    footage.load_annotations(footage.STILL_ANNOTATIONS))
-    yield "FG-NET", views, anns
+    if name == "py-feat":
+        return footage.read_video(footage.fetch_clip(cache)), footage.load_annotations()
+    if name == "FG-NET":
+        return footage.rig_views(footage.read_stills(footage.fetch_stills(cache)),
+                                 footage.load_annotations(footage.STILL_ANNOTATIONS))
     anns = footage.load_annotations(footage.SELFIE_ANNOTATIONS)
-    yield "selfie", footage.read_frames(footage.fetch_selfie(cache), [a.frame for a in anns]), anns
+    return footage.read_frames(footage.fetch_selfie(cache), [a.frame for a in anns]), anns
+
+
+def real_sets(cache=None):
+    """``(name, frames, annotations)`` of each of :data:`REAL_SETS`."""
+    for name in REAL_SETS:
+        yield (name, *load_real_set(name, cache))
 
 
 def real_rows(cache=None, sets=None):
@@ -122,10 +133,15 @@ def main_bench_automasks(args: argparse.Namespace) -> int:
               f"{100 * r['auto_masks_found']:5.0f}%")
     if args.no_footage:
         return 0
-    try:
-        rows = real_rows(args.cache)
-    except DatasetError as exc:
-        print(f"real footage skipped: {exc}", file=sys.stderr)
+    rows = []
+    for name in REAL_SETS:  # a set that cannot be fetched is skipped, the others still scored
+        try:
+            loaded = load_real_set(name, args.cache)
+        except DatasetError as exc:
+            print(f"real footage {name} skipped: {exc}", file=sys.stderr)
+            continue
+        rows += real_rows(sets=[(name, *loaded)])
+    if not rows:
         return 0
     print("real (py-feat clip, FG-NET stills and py-feat selfie, each annotated frame held out within its placement; "
           "error in % of the lip width against the annotators' consensus):")

@@ -23,14 +23,16 @@ as an active shape model does (Cootes et al.):
    :func:`lipcap.host.shape_fit.constrain_edges`, every edge column whose vertical residual from
    the fitted shape's edge exceeds ``max(min_outlier_px, k × 1.4826 × MAD)`` takes that edge, in
    one pass (a replaced edge that would cross the other lip's is held at it), unless more than
-   ``MAX_PULLED_IN`` of the columns would be moved inward (towards the other lip) or more than
-   ``MAX_REPLACED`` moved at all: that is a mouth shape beyond the outlines' range, not a spike,
-   and it is left as measured. (Outward moves restore lip the mask missed — the classifier's
-   usual failure on real lips, a thin upper lip over a grin's dark corners — and may be more.)
+   ``MAX_PULLED_IN`` of the columns would be: that is a mouth shape beyond the outlines' range,
+   not a spike, and it is left as measured. (Up to ``MAX_REPLACED`` may be replaced, inward
+   moves still at most ``MAX_PULLED_IN``, where the fit is a bridged one, below, or every run of
+   outward moves begins or ends at a step of the measured edge: a lip the mask missed starts with
+   a step and is restored by moving edges outward — the classifier's usual failure on real lips,
+   a thin upper lip over a grin's dark corners. A smooth mouth beyond the outlines has no step.)
    Where an edge **jumps** (more than ``JUMP_PX`` between neighbouring columns: a lip the mask
    missed, or a leak into the chin, starts there), the robust fit can settle between the two
    sides. So each run of columns between jumps (at most ``MAX_BRIDGED`` of them; the ends run to
-   the corners) is also tried as the outlier: bridged by a straight line and the prior fitted to
+   the corners; none of an edge with more than ``MAX_STEPS`` steps) is also tried as the outlier: bridged by a straight line and the prior fitted to
    that; the fit kept is the one whose median vertical distance to the *measured* edges (all
    columns, both lips) is lowest, a bridged one only when it is below ``BETTER_BY`` of the plain
    fit's (least median of squares over a few structured hypotheses: the prior, fitted to most of
@@ -44,8 +46,9 @@ as an active shape model does (Cootes et al.):
 A spike is cut when the lip around it outvotes it: on a lens-shaped test mouth 80 px wide, a
 spike 15 px deep is cut back to within 0.4 px over up to 20 columns (a quarter of the lower lip;
 beyond 12 the plain fit is torn between lip and spike, and the run between its steps, tried as
-the outlier, decides); over 23, the edges are left as measured. An upper lip the mask missed
-(its edge 8 px low) over 20 to 30 of the 79 columns is restored to within 1.0 px; over 35, not.
+the outlier, decides); from 22, the edges are left as measured. An upper lip the mask missed
+(its edge 8 px low) over 20 to 30 of the 79 columns is restored to within 1.0 px; over 32 to 34
+only partly (its outer columns: a new step), from 35 not at all.
 What a mask misses over most of a lip is not recovered either: that is the classifier's part.
 
 Coordinates: ``x`` = column, ``y`` = row, pixel centres at integers; the prior itself has no
@@ -74,18 +77,21 @@ from .edge_profiles import resample_halves
 FIT_FLOOR_PX, FIT_FLOOR_SHRINK = 8.0, 0.6
 
 
-#: A fit that would move more than this fraction of the edge columns inward (towards the other
-#: lip) is not cutting a spike (a spike is a minority of columns) but disagreeing with a mouth
-#: shape beyond the outlines' range (a wider opening than any calibration frame, which the prior
-#: would pull back): the edges are then left as measured. The puppet's extremes matter more than
-#: the prior's view of them.
+#: A fit may replace at most this fraction of the edge columns: more is not cutting a spike (a
+#: spike is a minority of columns) but disagreeing with a mouth shape beyond the outlines' range
+#: (a wider opening than any calibration frame): the edges are then left as measured. The
+#: puppet's extremes matter more than the prior's view of them. This bound holds for inward moves
+#: (towards the other lip) always, and for all moves unless the fit is a bridged one (below).
 MAX_PULLED_IN = 0.15
 
-#: The most of the edge columns a fit may replace at all. Moving an edge outward restores lip the
-#: mask missed, and a thin upper lip is missed over a quarter of a grin (the py-feat selfie's frame
-#: 42: 15.7 % of the columns, 6 of them inward; session 13, when this bound was split from the
-#: inward one: no annotated frame worse, 42 1.9 -> 0.8 %, FG-NET 2683 5.4 -> 4.7 %). Beyond this
-#: much the fit is torn between lip and miss.
+#: The most of the edge columns a fit may replace where it restores missed lip (a bridged fit,
+#: :func:`fit_across_jumps`, or every run of outward moves at a step of the measured edge), as
+#: long as at most ``MAX_PULLED_IN`` move inward: a lip the mask missed starts with a step and is
+#: restored by outward moves, and a thin
+#: upper lip is missed over a quarter of a grin (the py-feat selfie's frame 42: 15.7 % of the
+#: columns, 6 of them inward; 1.9 -> 0.8 % of the lip width, session 13). A clean mouth beyond the
+#: outlines' range has no step and keeps the single 15 % bound: without that condition a mildly
+#: lopsided wide-open mouth had its lower lip pushed up to 12 px into the chin (session 13 review).
 MAX_REPLACED = 0.3
 
 #: An edge step between neighbouring columns beyond this (px) starts a run the fit also tries as
@@ -99,6 +105,10 @@ MAX_BRIDGED = 0.4
 #: A bridged fit replaces the plain one only when its median residual is at most this fraction
 #: of the plain fit's (a clear win, not noise: the runs are tried on the same few columns).
 BETTER_BY = 0.8
+
+#: An edge with more steps than this is ragged (noise, a broken mask), not a lip with a leak or a
+#: miss (one or two steps each): no run of it is tried. Bounds the extra fits a frame can cost.
+MAX_STEPS = 4
 
 
 @dataclass(frozen=True)
@@ -337,14 +347,24 @@ def bridged(edges: LipEdges, which: str, a: int, b: int) -> LipEdges:
     return replace(edges, **{which: y})
 
 
-def fit_across_jumps(edges: LipEdges, prior: ShapePrior) -> np.ndarray:
+def fit_across_jumps(edges: LipEdges, prior: ShapePrior) -> tuple[np.ndarray, bool]:
     """The prior's shape fitted to the edges, or to them with one run between jumps bridged where
-    that explains the measured edges clearly better (module docstring, step 2): ``(M, 2)``."""
+    that explains the measured edges clearly better (module docstring, step 2).
+
+    Returns
+    -------
+    shape : ndarray, shape (M, 2)
+    from_bridge : bool
+        Whether the shape is a bridged run's fit.
+    """
     shape, _ = fit_shape(edges, prior)
-    runs = [(which, a, b) for which in ("top", "bottom") for a, b in jump_runs(getattr(edges, which))
-            if b - a <= MAX_BRIDGED * edges.x.size]
+    runs = []
+    for which in ("top", "bottom"):
+        edge_runs = jump_runs(getattr(edges, which))
+        if len(edge_runs) - 1 <= MAX_STEPS:
+            runs += [(which, a, b) for a, b in edge_runs if b - a <= MAX_BRIDGED * edges.x.size]
     if not runs:
-        return shape
+        return shape, False
     plain = best = _median_residual(edges, shape)
     chosen = shape
     for which, a, b in runs:
@@ -352,7 +372,21 @@ def fit_across_jumps(edges: LipEdges, prior: ShapePrior) -> np.ndarray:
         score = _median_residual(edges, candidate)
         if score < best:
             best, chosen = score, candidate
-    return chosen if best < BETTER_BY * plain else shape
+    return (chosen, True) if best < BETTER_BY * plain else (shape, False)
+
+
+def _outward_runs_start_at_steps(measured: np.ndarray, replaced: np.ndarray, outward: int) -> bool:
+    """Whether every run of columns whose edge would move outward (``outward`` = -1: up, the upper
+    lip; +1: down, the lower one) begins or ends at a step of the measured edge larger than
+    ``JUMP_PX`` (within two columns): lip the mask missed, not a smooth mouth beyond the prior."""
+    moved = np.sign(replaced - measured) == outward
+    steps = np.abs(np.diff(measured)) > JUMP_PX  # steps[i]: between columns i and i + 1
+    edges_of_runs = np.flatnonzero(np.diff(np.r_[0, moved.astype(np.int8), 0]))
+    for a, b in zip(edges_of_runs[::2], edges_of_runs[1::2]):  # run [a, b)
+        near = steps[max(a - 3, 0) : a + 2].any() or steps[max(b - 3, 0) : b + 2].any()
+        if not near:
+            return False
+    return True
 
 
 def constrain_with_prior(edges: LipEdges, prior: ShapePrior) -> tuple[LipEdges, int]:
@@ -374,13 +408,16 @@ def constrain_with_prior(edges: LipEdges, prior: ShapePrior) -> tuple[LipEdges, 
     """
     if not (np.isfinite(edges.top).all() and np.isfinite(edges.bottom).all()):
         return edges, 0  # nothing to fit a shape to (one NaN would make the whole fit NaN)
-    shape = fit_across_jumps(edges, prior)
+    shape, from_bridge = fit_across_jumps(edges, prior)
     top, bottom, replaced = kernels.prior_replace(
         np.ascontiguousarray(edges.x, np.float64), np.ascontiguousarray(edges.top, np.float64),
         np.ascontiguousarray(edges.bottom, np.float64), np.ascontiguousarray(shape[:, 0]),
         np.ascontiguousarray(shape[:, 1]), float(prior.k), float(prior.min_outlier_px))
     columns = 2 * edges.x.size
     pulled_in = int(np.count_nonzero(top > edges.top) + np.count_nonzero(bottom < edges.bottom))
-    if replaced == 0 or pulled_in > MAX_PULLED_IN * columns or replaced > MAX_REPLACED * columns:
+    restoring = from_bridge or (_outward_runs_start_at_steps(edges.top, top, -1)
+                                and _outward_runs_start_at_steps(edges.bottom, bottom, 1))
+    most = MAX_REPLACED if restoring else MAX_PULLED_IN
+    if replaced == 0 or pulled_in > MAX_PULLED_IN * columns or replaced > most * columns:
         return edges, 0  # nothing to cut, or not a spike: a mouth shape the outlines never showed
     return replace(edges, top=top, bottom=bottom), int(replaced)

@@ -9,11 +9,11 @@ shown: the outlines are the truth that lipcap's contours are scored against.
     python scripts/annotation_sheets.py IMAGE --box X0 Y0 W H --out DIR [--scale 7]
         [--frame-index N] [--outline FILE.json --name NAME]
 
-IMAGE is a picture or a video (``--frame-index`` picks the frame). Writes ``DIR/NAME_plain.png``,
-``DIR/NAME_stretch.png`` and ``DIR/NAME_context.png`` (the whole frame, the box drawn), and with
-``--outline`` (a JSON object ``{"outer": [[x, y], ...], "inner": [[x, y], ...] or null}`` in the
-frame's pixels) ``DIR/NAME_check.png``: the outline over the plain enlargement, its points
-numbered.
+IMAGE is a picture or a video (``--frame-index`` picks the frame, decoded in order from 0).
+Writes ``DIR/NAME_plain.png``, ``DIR/NAME_stretch.png`` and ``DIR/NAME_context.png`` (the whole
+frame, the box drawn); with ``--outline`` (a JSON object ``{"outer": [[x, y], ...], "inner":
+[[x, y], ...] or null}`` in the frame's pixels) only ``DIR/NAME_check.png``: the outline over the
+plain enlargement, its points numbered.
 
 Coordinates: ``x`` = column, ``y`` = row, pixel centres at integers, in the whole frame. A grid
 line is drawn through the centres of every 5th pixel column and row (brighter every 10th,
@@ -37,7 +37,10 @@ def read_frame(path: Path, index: int) -> np.ndarray:
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is not None:
         return img
-    # Decoded in order, not sought: OpenCV's seek lands 4 frames late in the py-feat selfie video.
+    # Decoded in order, not sought: in the py-feat selfie video OpenCV's seek is exact to frame 42,
+    # then lands 4-7 frames late.
+    if index < 0:
+        sys.exit(f"--frame-index must be 0 or more, got {index}")
     cap = cv2.VideoCapture(str(path))
     ok = True
     for _ in range(index + 1):
@@ -95,7 +98,7 @@ def draw_outline(canvas: np.ndarray, box: tuple[int, int, int, int], scale: int,
         if not pts:
             continue
         p = np.asarray(pts, np.float64)
-        uv = np.rint(MARGIN + (p - [x0, y0] + 0.5) * scale).astype(np.int32)
+        uv = (MARGIN + (p - [x0, y0] + 0.5) * scale).astype(np.int32)  # as the grid lines are placed
         cv2.polylines(out, [uv], True, colour, 1, cv2.LINE_AA)
         for i, (u, v) in enumerate(uv):
             cv2.circle(out, (int(u), int(v)), 2, colour, -1)

@@ -134,13 +134,12 @@ def test_cli_option_combinations(tmp_path):
 
 
 def test_real_footage_masks_when_cached():
-    from lipcap.calibration.bench_automasks import real_rows, real_sets
-    from lipcap.hil_sim.footage import CLIP, PEOPLE, STILLS
+    from lipcap.calibration.bench_automasks import load_real_set, real_rows
+    from lipcap.hil_sim.footage import PYFEAT, STILLS
 
-    if CLIP.cached() is None or STILLS.cached() is None or PEOPLE.cached() is None:
+    if PYFEAT.cached() is None or STILLS.cached() is None:
         pytest.skip("real footage not cached (fetch it with 'lipcap footage fetch'); tests never download")
-    sets = list(real_sets())
-    assert [s[0] for s in sets] == ["py-feat", "FG-NET", "selfie"]
+    sets = [(name, *load_real_set(name)) for name in ("py-feat", "FG-NET")]
     # The first seven annotated frames (the whole set doubles this test's ~20 s).
     name, frames, anns = sets[0]
     clip = real_rows(sets=[(name, frames, [a for a in anns if a.frame in (0, 12, 24, 48, 240, 264, 312)])])

@@ -101,19 +101,30 @@ def test_a_mouth_opened_wider_than_any_outline_is_left_as_measured(family_prior)
         wide = _lens_edges(cx=160.0, cy=120.0, w=80.0, upper=upper, lower=lower)
         out, replaced = constrain_with_prior(wide, family_prior)
         assert replaced == 0 and out is wide, (upper, lower)
+    # Lopsided (the lower lip's depth growing from 45 px on the left to 58 on the right): the fit
+    # lies outside the edges there; with outward moves allowed beyond 15 % without a step, 24
+    # columns went up to 4.4 px into the chin.
+    def bulge(x):
+        return 1 - ((x - 160.0) / 40.0) ** 2
+
+    lopsided = _edges(lambda x: 120.0 - 14.0 * bulge(x),
+                      lambda x: 120.0 + (45.0 + 13.0 * (x - 120.0) / 80.0) * bulge(x), 121, 199)
+    out, replaced = constrain_with_prior(lopsided, family_prior)
+    assert replaced == 0 and out is lopsided
 
 
 @pytest.mark.parametrize("width", [20, 26, 30])
 def test_a_lip_the_mask_missed_over_a_third_of_its_columns_is_restored(family_prior, width):
-    """More columns than a spike may take (MAX_PULLED_IN) move, but outward: lip restored, not a
-    wide mouth pulled in. (The old single bound of 15 % left 26 and 30 columns as measured.)"""
+    """More columns than a spike may take (MAX_PULLED_IN) move, outward, where the run between
+    two steps is the outlier (a bridged fit): lip restored. (The single 15 % bound left 26 and 30
+    columns as measured.)"""
     clean = _lens_edges(cx=150.0, cy=110.0, w=80.0, upper=12.0, lower=17.0)
     top = clean.top.copy()
     at = slice(clean.x.size - 5 - width, clean.x.size - 5)  # the right part of the upper lip
-    top[at] += 8.0  # its edge 8 px low: the thin lip over the corner called skin
+    top[at] += 10.0  # its edge 10 px low, a step at each end: the thin lip over the corner called skin
     out, replaced = constrain_with_prior(replace(clean, top=top), family_prior)
     assert replaced == width
-    assert np.abs(out.top[at] - clean.top[at]).max() < 1.2  # 0.7-1.0 px measured
+    assert np.abs(out.top[at] - clean.top[at]).max() < 1.0  # 0.4-0.8 px measured
     others = np.ones(clean.x.size, bool)
     others[at] = False
     assert np.array_equal(out.top[others], top[others]) and np.array_equal(out.bottom, clean.bottom)
@@ -123,7 +134,7 @@ def test_a_lip_missed_over_half_its_columns_is_left_as_measured(family_prior):
     """Beyond MAX_REPLACED the fit is torn between lip and miss: nothing is replaced."""
     clean = _lens_edges(cx=150.0, cy=110.0, w=80.0, upper=12.0, lower=17.0)
     top = clean.top.copy()
-    top[clean.x.size - 45 : clean.x.size - 5] += 8.0
+    top[clean.x.size - 45 : clean.x.size - 5] += 10.0
     missed = replace(clean, top=top)
     out, replaced = constrain_with_prior(missed, family_prior)
     assert replaced == 0 and out is missed
