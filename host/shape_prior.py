@@ -402,7 +402,9 @@ def constrain_with_prior(edges: LipEdges, prior: ShapePrior) -> tuple[LipEdges, 
     -------
     edges : LipEdges
         With outlier columns taken from the fitted shape (the input itself when none was, when
-        more than ``MAX_PULLED_IN`` of them would move inward, or more than ``MAX_REPLACED`` at all).
+        more than ``MAX_PULLED_IN`` of them would move inward, or more than ``MAX_PULLED_IN`` at
+        all — ``MAX_REPLACED`` where the fit restores missed lip: a bridged fit, or outward runs
+        at steps of the measured edge).
     replaced : int
         Columns replaced, upper and lower edges counted apart.
     """
