@@ -415,11 +415,15 @@ def constrain_with_prior(edges: LipEdges, prior: ShapePrior) -> tuple[LipEdges, 
         np.ascontiguousarray(edges.x, np.float64), np.ascontiguousarray(edges.top, np.float64),
         np.ascontiguousarray(edges.bottom, np.float64), np.ascontiguousarray(shape[:, 0]),
         np.ascontiguousarray(shape[:, 1]), float(prior.k), float(prior.min_outlier_px))
+    if replaced == 0:
+        return edges, 0
     columns = 2 * edges.x.size
     pulled_in = int(np.count_nonzero(top > edges.top) + np.count_nonzero(bottom < edges.bottom))
-    restoring = from_bridge or (_outward_runs_start_at_steps(edges.top, top, -1)
-                                and _outward_runs_start_at_steps(edges.bottom, bottom, 1))
-    most = MAX_REPLACED if restoring else MAX_PULLED_IN
-    if replaced == 0 or pulled_in > MAX_PULLED_IN * columns or replaced > most * columns:
-        return edges, 0  # nothing to cut, or not a spike: a mouth shape the outlines never showed
+    if pulled_in > MAX_PULLED_IN * columns:
+        return edges, 0  # not a spike: a mouth shape the outlines never showed
+    if replaced > MAX_PULLED_IN * columns:  # only where the fit restores missed lip (rare: checked last)
+        restoring = from_bridge or (_outward_runs_start_at_steps(edges.top, top, -1)
+                                    and _outward_runs_start_at_steps(edges.bottom, bottom, 1))
+        if not restoring or replaced > MAX_REPLACED * columns:
+            return edges, 0
     return replace(edges, top=top, bottom=bottom), int(replaced)
